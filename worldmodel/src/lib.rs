@@ -1,1 +1,16 @@
-//! Learned world model and policy (tch). Not built yet: owned by the world-model issue.
+//! Learned ultrasound world model and goal-conditioned policy (paper section II-B/II-C), in tch.
+
+/// The device to run on: CUDA when libtorch sees a GPU (built with the `cuda` feature), else CPU.
+pub fn default_device() -> tch::Device {
+    tch::Device::cuda_if_available()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn libtorch_loads_and_computes() {
+        let a = tch::Tensor::from_slice(&[1.0f32, 2.0, 3.0]);
+        let s = (&a * &a).sum(tch::Kind::Float);
+        assert_eq!(s.double_value(&[]), 14.0);
+    }
+}

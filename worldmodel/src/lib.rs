@@ -1,5 +1,12 @@
 //! Learned ultrasound world model and goal-conditioned policy (paper section II-B/II-C), in tch.
 
+pub mod cdit;
+pub mod checkpoint;
+pub mod config;
+pub mod diffusion;
+pub mod embed;
+pub mod vae;
+
 /// The device to run on: CUDA when libtorch sees a GPU (built with the `cuda` feature), else CPU.
 pub fn default_device() -> tch::Device {
     tch::Device::cuda_if_available()

@@ -7,6 +7,8 @@ pub mod diffusion;
 pub mod embed;
 pub mod vae;
 
+pub mod data;
+
 /// The device to run on: CUDA when libtorch sees a GPU (built with the `cuda` feature), else CPU.
 pub fn default_device() -> tch::Device {
     tch::Device::cuda_if_available()

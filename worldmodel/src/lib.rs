@@ -8,6 +8,7 @@ pub mod embed;
 pub mod vae;
 
 pub mod data;
+pub mod policy;
 
 /// The device to run on: CUDA when libtorch sees a GPU (built with the `cuda` feature), else CPU.
 pub fn default_device() -> tch::Device {

@@ -341,6 +341,7 @@ mod tests {
 
     #[test]
     fn shapes_and_zero_output_at_init() {
+        tch::set_num_threads(1);
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
         let c = CditConfig::tiny();
@@ -355,6 +356,7 @@ mod tests {
     fn unpatchify_inverts_token_order() {
         // With the final linear set to pass a patch's own pixels through, the network is
         // the identity at zero modulation; check the (p, q, c) layout against the conv patchify.
+        tch::set_num_threads(1);
         tch::manual_seed(2);
         let vs = nn::VarStore::new(Device::Cpu);
         let mut c = CditConfig::tiny();
@@ -370,8 +372,7 @@ mod tests {
             let vars = vs.variables();
             let mut w = vars["x_embedder.proj.weight"].shallow_clone();
             let e = Tensor::zeros([c.hidden, k], (Kind::Float, Device::Cpu));
-            let _ = e
-                .narrow(0, 0, k)
+            e.narrow(0, 0, k)
                 .copy_(&Tensor::eye(k, (Kind::Float, Device::Cpu)));
             w.copy_(&e.view([c.hidden, ch, p, p]));
             let _ = vars["pos_embed"].shallow_clone().zero_();

@@ -5,7 +5,10 @@ pub mod checkpoint;
 pub mod config;
 pub mod diffusion;
 pub mod embed;
+pub mod metrics;
+pub mod train;
 pub mod vae;
+pub mod world_model;
 
 pub mod data;
 pub mod policy;

@@ -458,9 +458,10 @@ pub fn adapt_diffusers_tensors(
             let t = t.to_kind(Kind::Float);
             let t = if name == "encoder.conv_in.weight" && t.size()[1] == 3 && in_ch == 1 {
                 t.sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
-            } else if name == "decoder.conv_out.weight" && t.size()[0] == 3 && out_ch == 1 {
-                t.mean_dim([0i64].as_slice(), true, Kind::Float)
-            } else if name == "decoder.conv_out.bias" && t.size()[0] == 3 && out_ch == 1 {
+            } else if (name == "decoder.conv_out.weight" || name == "decoder.conv_out.bias")
+                && t.size()[0] == 3
+                && out_ch == 1
+            {
                 t.mean_dim([0i64].as_slice(), true, Kind::Float)
             } else {
                 t
@@ -493,6 +494,7 @@ mod tests {
 
     #[test]
     fn shapes_through_the_tiny_vae() {
+        tch::set_num_threads(1);
         tch::manual_seed(0);
         let m = VaeModel::new(&VaeConfig::tiny(), Device::Cpu).unwrap();
         let x = Tensor::rand([2, 1, 64, 64], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
@@ -535,6 +537,7 @@ mod tests {
     /// gives what the RGB network gives on the gray image replicated to 3 channels.
     #[test]
     fn rgb_diffusers_weights_adapt_to_grayscale() {
+        tch::set_num_threads(1);
         tch::manual_seed(1);
         let mut rgb = VaeConfig::tiny();
         rgb.in_channels = 3;

@@ -48,7 +48,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{anyhow, bail, Context, Result};
-use controllers::episode::{EpisodeObserver, TickRecord};
+use controllers::episode::{EpisodeObserver, NoObserver, TickRecord};
 use controllers::safety::{SafetyAction, SafetyEvent};
 use controllers::{Decision, Frame, GoalJudge, Imager};
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
@@ -63,7 +63,7 @@ use sim::{BModeImager, PhantomJudge, SharedTwin};
 
 use crate::report::TrialRecord;
 use crate::scenario::Scenario;
-use crate::trial::{build_world, run_in_world, CampaignContext, TrialRun};
+use crate::trial::{build_world, run_in_world, run_trial, CampaignContext, TrialRun};
 
 /// Timeline of the trial clock (duration, seconds from the trial start).
 pub const SIM_TIME: &str = "sim_time";
@@ -420,6 +420,14 @@ pub fn record_trial(
     index: u32,
     campaign_seed: u64,
 ) -> Result<TrialRun> {
+    if scenario.faults.link.is_some() {
+        // Link faults run the trial through the driver and the protocol server, where no
+        // observer is attached: only the outcome is recorded.
+        let run = run_trial(ctx, scenario, index, campaign_seed, &mut NoObserver)?;
+        rec.send_pending_layout(None)?;
+        rec.log_outcome(&run.record, run.record.outcome.end_time_s);
+        return Ok(run);
+    }
     let world = build_world(ctx, scenario, index, campaign_seed)?;
     let last_goal = world.task.goal_count().saturating_sub(1);
     rec.send_pending_layout(Some(Camera::at_goal(

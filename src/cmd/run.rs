@@ -44,6 +44,9 @@ pub struct RunArgs {
     /// Recorded link/probe/anatomy transform rate, Hz of trial time.
     #[arg(long, default_value_t = RecordRates::default().links_hz)]
     pub record_links_hz: f64,
+    /// Recorded F/T, contact-force and setpoint rate, Hz of trial time.
+    #[arg(long, default_value_t = RecordRates::default().scalars_hz)]
+    pub record_scalars_hz: f64,
     /// Record every n-th B-mode frame the loop captures (1 = every policy step).
     #[arg(long, default_value_t = RecordRates::default().image_every)]
     pub record_image_every: u32,
@@ -77,6 +80,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     } else {
         let rates = RecordRates {
             links_hz: a.record_links_hz,
+            scalars_hz: a.record_scalars_hz,
             image_every: a.record_image_every,
             twin_image_hz: a.record_image_hz,
             twin_image_px: a.record_image_px,

@@ -5,6 +5,7 @@
 pub mod calibrate;
 pub mod campaign;
 pub mod cmd;
+pub mod dataset;
 pub mod faults;
 pub mod policies;
 pub mod record;

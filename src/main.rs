@@ -37,6 +37,8 @@ enum Command {
     Compare(cmd::compare::CompareArgs),
     /// Fit the action-primitive calibration (bin boundaries, scales, steps) from sweeps.
     Calibrate(cmd::calibrate::CalibrateArgs),
+    /// Trajectory datasets for the world model: generate on the twin, or inspect.
+    Dataset(cmd::dataset::DatasetArgs),
 }
 
 fn main() -> Result<()> {
@@ -57,5 +59,6 @@ fn main() -> Result<()> {
         Command::Run(a) => cmd::run::run(a),
         Command::Compare(a) => cmd::compare::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),
+        Command::Dataset(a) => cmd::dataset::run(a),
     }
 }

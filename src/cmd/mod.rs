@@ -2,6 +2,7 @@
 
 pub mod calibrate;
 pub mod compare;
+pub mod dataset;
 pub mod demo;
 pub mod kinematics;
 pub mod render;

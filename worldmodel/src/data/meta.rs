@@ -86,8 +86,9 @@ pub struct TrajectoryMeta {
     pub image_px: usize,
     /// Number of frames (= rows of `poses.csv` = first dimension of `frames.npy`).
     pub frame_count: usize,
-    /// Seed that generated the trajectory (0 for real recordings).
-    #[serde(default)]
+    /// Seed that generated the trajectory (0 for real recordings). TOML integers are signed
+    /// 64-bit, so seeds above `i64::MAX` are written as a decimal string; both forms are read.
+    #[serde(default, with = "seed_serde")]
     pub seed: u64,
     /// Free text: how the trajectory was made (generator command, recording session, ...).
     #[serde(default, skip_serializing_if = "String::is_empty")]
@@ -222,6 +223,35 @@ impl TrajectoryMeta {
             }
         }
         Ok(())
+    }
+}
+
+/// A `u64` as a TOML integer when it fits, else as a decimal string.
+mod seed_serde {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &u64, s: S) -> Result<S::Ok, S::Error> {
+        match i64::try_from(*v) {
+            Ok(i) => s.serialize_i64(i),
+            Err(_) => s.serialize_str(&v.to_string()),
+        }
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Repr {
+        Int(i64),
+        Text(String),
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+        match Repr::deserialize(d)? {
+            Repr::Int(i) => u64::try_from(i)
+                .map_err(|_| serde::de::Error::custom(format!("seed {i}: expected >= 0"))),
+            Repr::Text(t) => t.trim().parse().map_err(|_| {
+                serde::de::Error::custom(format!("seed {t:?}: expected an unsigned 64-bit integer"))
+            }),
+        }
     }
 }
 

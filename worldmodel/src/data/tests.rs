@@ -70,9 +70,11 @@ fn write_dataset(root: &Path, ts: &[Trajectory]) {
 }
 
 fn sample_dataset(root: &Path) -> Vec<Trajectory> {
+    let mut big_seed = synthetic("random_000", Group::Random, Split::Train, 20, false);
+    big_seed.meta.seed = u64::MAX - 5;
     let ts = vec![
         synthetic("carotid_000", Group::Carotid, Split::Train, 30, true),
-        synthetic("random_000", Group::Random, Split::Train, 20, false),
+        big_seed,
         synthetic("thyroid_000", Group::Thyroid, Split::Test, 25, true),
     ];
     write_dataset(root, &ts);

@@ -152,7 +152,49 @@ impl Diffusion {
         device: Device,
     ) -> Tensor {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut x = gaussian(&mut rng, shape, device);
+        self.sample_with(
+            model,
+            shape,
+            sampler,
+            &mut |s| gaussian(&mut rng, s, device),
+            device,
+        )
+    }
+
+    /// [`Diffusion::sample`] with one seed per batch element: element `i`'s noise comes from
+    /// `seeds[i]` alone, so a sample does not depend on which other requests share its batch
+    /// (the world-model imager batches parallel trials and must give each trial the frames it
+    /// would get alone).
+    pub fn sample_seeded(
+        &self,
+        model: impl Fn(&Tensor, &Tensor) -> Tensor,
+        shape: &[i64],
+        sampler: Sampler,
+        seeds: &[u64],
+        device: Device,
+    ) -> Tensor {
+        let mut rngs: Vec<ChaCha8Rng> = seeds
+            .iter()
+            .map(|&s| ChaCha8Rng::seed_from_u64(s))
+            .collect();
+        let one = [&[1i64][..], &shape[1..]].concat();
+        let mut noise = |s: &[i64]| {
+            debug_assert_eq!(s[0] as usize, rngs.len());
+            let parts: Vec<Tensor> = rngs.iter_mut().map(|r| gaussian(r, &one, device)).collect();
+            Tensor::cat(&parts, 0)
+        };
+        self.sample_with(model, shape, sampler, &mut noise, device)
+    }
+
+    fn sample_with(
+        &self,
+        model: impl Fn(&Tensor, &Tensor) -> Tensor,
+        shape: &[i64],
+        sampler: Sampler,
+        noise: &mut dyn FnMut(&[i64]) -> Tensor,
+        device: Device,
+    ) -> Tensor {
+        let mut x = noise(shape);
         let ts = self.respaced_timesteps(sampler.steps());
         let b = shape[0];
         for (i, &t) in ts.iter().enumerate() {
@@ -170,7 +212,7 @@ impl Diffusion {
                     let dir = (1.0 - ab_prev - sigma * sigma).max(0.0).sqrt();
                     let mean = &x0 * ab_prev.sqrt() + &eps * dir;
                     if sigma > 0.0 && !last {
-                        mean + gaussian(&mut rng, shape, device) * sigma
+                        mean + noise(shape) * sigma
                     } else {
                         mean
                     }
@@ -183,7 +225,7 @@ impl Diffusion {
                     let mean = &x0 * c0 + &x * ct;
                     let var = beta * (1.0 - ab_prev) / (1.0 - ab_t);
                     if var > 0.0 && !last {
-                        mean + gaussian(&mut rng, shape, device) * var.sqrt()
+                        mean + noise(shape) * var.sqrt()
                     } else {
                         mean
                     }

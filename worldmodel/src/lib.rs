@@ -5,6 +5,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod diffusion;
 pub mod embed;
+pub mod imager;
 pub mod metrics;
 pub mod train;
 pub mod vae;

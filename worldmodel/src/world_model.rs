@@ -90,6 +90,15 @@ fn mix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Where a prediction's noise comes from.
+#[derive(Clone, Copy)]
+enum Seeds<'a> {
+    /// One stream for the whole batch.
+    Batch(u64),
+    /// One stream per element.
+    PerElement(&'a [u64]),
+}
+
 /// `<name>.train.safetensors` next to a checkpoint.
 pub fn train_weights_path(path: &Path) -> PathBuf {
     let (w, _) = checkpoint::checkpoint_paths(path);
@@ -236,6 +245,17 @@ impl WorldModel {
         sampler: Sampler,
         seed: u64,
     ) -> Result<Tensor, WorldModelError> {
+        self.predict_impl(context, actions, dt_s, sampler, Seeds::Batch(seed))
+    }
+
+    fn predict_impl(
+        &self,
+        context: &Tensor,
+        actions: &[[f64; 6]],
+        dt_s: &[f64],
+        sampler: Sampler,
+        seeds: Seeds<'_>,
+    ) -> Result<Tensor, WorldModelError> {
         let cfg = &self.config.cdit;
         let s = context.size();
         let want = [
@@ -274,15 +294,39 @@ impl WorldModel {
         let ctx = context.to_device(self.device).to_kind(Kind::Float);
         let out = tch::no_grad(|| {
             let tokens = self.cdit.embed_context(&ctx);
-            self.diffusion.sample(
-                |x, t| self.cdit.forward_embedded(x, t, &tokens, &a, &dt),
-                &[b as i64, want[1], want[2], want[3]],
-                sampler,
-                seed,
-                self.device,
-            )
+            let model = |x: &Tensor, t: &Tensor| self.cdit.forward_embedded(x, t, &tokens, &a, &dt);
+            let shape = [b as i64, want[1], want[2], want[3]];
+            match seeds {
+                Seeds::Batch(seed) => {
+                    self.diffusion
+                        .sample(model, &shape, sampler, seed, self.device)
+                }
+                Seeds::PerElement(seeds) => {
+                    self.diffusion
+                        .sample_seeded(model, &shape, sampler, seeds, self.device)
+                }
+            }
         });
         Ok(out)
+    }
+
+    /// [`WorldModel::predict_latent`] with one seed per element (batch-independent samples).
+    pub fn predict_latent_seeded(
+        &self,
+        context: &Tensor,
+        actions: &[[f64; 6]],
+        dt_s: &[f64],
+        sampler: Sampler,
+        seeds: &[u64],
+    ) -> Result<Tensor, WorldModelError> {
+        let b = context.size().first().copied().unwrap_or(0) as usize;
+        if seeds.len() != b {
+            return Err(WorldModelError::Input(format!(
+                "batch {b}: got {} seeds",
+                seeds.len()
+            )));
+        }
+        self.predict_impl(context, actions, dt_s, sampler, Seeds::PerElement(seeds))
     }
 
     /// One simulator step with [`WorldModel::sampler`] and the next seed of the internal stream

@@ -62,14 +62,17 @@ enum Target {
         goal_count: usize,
         active: usize,
     },
-    Sweep {
-        twin: SharedTwin,
-        phantom: Arc<Phantom>,
-        base_from_phantom: Isometry3<f64>,
-        config: SweepConfig,
-        rng: ChaCha8Rng,
-        waypoint: Option<(Isometry3<f64>, f64)>,
-    },
+    Sweep(Box<Sweep>),
+}
+
+struct Sweep {
+    twin: SharedTwin,
+    phantom: Arc<Phantom>,
+    base_from_phantom: Isometry3<f64>,
+    config: SweepConfig,
+    rng: ChaCha8Rng,
+    /// The waypoint (base frame) and when it was drawn.
+    waypoint: Option<(Isometry3<f64>, f64)>,
 }
 
 /// The recording policy (see the module docs).
@@ -106,14 +109,14 @@ impl SteeringPolicy {
     ) -> Self {
         SteeringPolicy {
             expert,
-            target: Target::Sweep {
+            target: Target::Sweep(Box::new(Sweep {
                 twin,
                 phantom,
                 base_from_phantom,
                 config,
                 rng: ChaCha8Rng::seed_from_u64(seed),
                 waypoint: None,
-            },
+            })),
             arrivals: Vec::new(),
             waypoints: 0,
         }
@@ -137,14 +140,15 @@ impl SteeringPolicy {
                     detail: format!("no ground truth for goal {active}"),
                 })
             }
-            Target::Sweep {
-                twin,
-                phantom,
-                base_from_phantom,
-                config,
-                rng,
-                waypoint,
-            } => {
+            Target::Sweep(sweep) => {
+                let Sweep {
+                    twin,
+                    phantom,
+                    base_from_phantom,
+                    config,
+                    rng,
+                    waypoint,
+                } = sweep.as_mut();
                 let current = twin.borrow().true_probe_pose();
                 let stale = waypoint.is_none_or(|(_, since)| now_s - since > config.give_up_s);
                 if stale {
@@ -179,7 +183,7 @@ impl SteeringPolicy {
                 });
                 *active = (*active + 1) % *goal_count;
             }
-            Target::Sweep { waypoint, .. } => *waypoint = None,
+            Target::Sweep(sweep) => sweep.waypoint = None,
         }
     }
 }

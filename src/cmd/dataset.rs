@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use worldmodel::data::Dataset;
+use worldmodel::data::{Dataset, Split};
 
 use crate::dataset::{dir_size, generate, GenerateConfig, SubjectChoice};
 
@@ -141,8 +141,13 @@ pub fn print_info(d: &Dataset, bytes: u64) {
         bytes as f64 / 1e6
     );
     let s = d.action_scales();
+    let over = if d.split(Split::Train).next().is_some() {
+        "train split"
+    } else {
+        "all trajectories: no train split"
+    };
     println!(
-        "action scales (RMS of one-frame steps, train split): x {:.3} y {:.3} z {:.3} mm, rx {:.3} ry {:.3} rz {:.3} deg",
+        "action scales (RMS of one-frame steps, {over}): x {:.3} y {:.3} z {:.3} mm, rx {:.3} ry {:.3} rz {:.3} deg",
         s[0] * 1e3,
         s[1] * 1e3,
         s[2] * 1e3,

@@ -100,6 +100,10 @@ pub struct Stage2Config {
     pub lambda_s: f64,
     /// gamma: discount in the advantage R + gamma V(x_{t+1}) - V(x_t).
     pub gamma: f64,
+    /// Whether a premature stop ends the rollout (as it ends a trial in the closed loop). The
+    /// paper only penalises it; ending the rollout makes an early stop a way out of the
+    /// per-step -beta d penalty, so the default keeps the rollout going (probe held, same goal).
+    pub premature_stop_ends_rollout: bool,
     /// tau_k per goal of the bank; empty = use the thresholds calibrated into the goal bank.
     pub tau_k: Vec<f64>,
     /// AdamW learning rate. Paper: 3e-6.
@@ -118,7 +122,8 @@ pub struct Stage2Config {
     pub value_coef: f64,
     /// Entropy bonus on the axis/bin/stop distributions (not in the paper; 0 = off).
     pub entropy_coef: f64,
-    /// Gradient-norm clip (0 = none). Not in the paper.
+    /// Gradient-norm clip (0 = none, the default: the paper does not clip, and a tight clip lets
+    /// the value regression crowd out the policy gradient in the shared trunk).
     pub grad_clip_norm: f64,
     /// Seed for action sampling and start windows.
     pub seed: u64,
@@ -166,6 +171,7 @@ impl PolicyConfig {
                 lambda_a: 0.01,
                 lambda_s: 0.01,
                 gamma: 0.95,
+                premature_stop_ends_rollout: false,
                 tau_k: Vec::new(),
                 lr: 3e-6,
                 batch_size: 24,
@@ -175,7 +181,7 @@ impl PolicyConfig {
                 dt_s: 1.0 / 30.0,
                 value_coef: 0.5,
                 entropy_coef: 0.0,
-                grad_clip_norm: 1.0,
+                grad_clip_norm: 0.0,
                 seed: 0,
             },
         }

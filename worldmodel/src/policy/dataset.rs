@@ -21,6 +21,53 @@ pub struct PolicyTrajectory {
     pub goal_arrivals: Vec<(usize, usize)>,
     /// Index of the task's goal 0 in the goal bank (banks may hold several tasks' goals).
     pub goal_offset: usize,
+    /// Number of goals of the task (the recording's `goal_names`); 0 = one more than the largest
+    /// goal in `goal_arrivals`.
+    pub goal_count: usize,
+}
+
+impl PolicyTrajectory {
+    /// From a dataset trajectory and its frames' latents `[N, C, h, w]` (encoded by the caller
+    /// with the frozen VAE).
+    pub fn from_data(
+        t: &crate::data::Trajectory,
+        latents: Tensor,
+        goal_offset: usize,
+    ) -> Result<Self, PolicyError> {
+        let n = latents.size().first().copied().unwrap_or(0) as usize;
+        if n != t.len() {
+            return Err(PolicyError::Data(format!(
+                "trajectory {}: {n} latents for {} frames",
+                t.meta.id,
+                t.len()
+            )));
+        }
+        Ok(PolicyTrajectory {
+            latents,
+            motions: t.step_motions().map(RelativeMotion).collect(),
+            goal_arrivals: t
+                .meta
+                .goal_arrivals
+                .iter()
+                .map(|a| (a.goal, a.frame))
+                .collect(),
+            goal_offset,
+            goal_count: t.meta.goal_names.len(),
+        })
+    }
+
+    /// The task's number of goals.
+    pub fn task_goals(&self) -> usize {
+        if self.goal_count > 0 {
+            self.goal_count
+        } else {
+            self.goal_arrivals
+                .iter()
+                .map(|a| a.0 + 1)
+                .max()
+                .unwrap_or(0)
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -111,14 +158,14 @@ impl PolicyDataset {
                     n.saturating_sub(1)
                 )));
             }
-            check_arrivals(&t.goal_arrivals, n)
+            check_arrivals(&t.goal_arrivals, n, t.task_goals())
                 .map_err(|e| PolicyError::Data(format!("trajectory {ti}: {e}")))?;
             let Some(&(_, last_arrival)) = t.goal_arrivals.last() else {
                 // A recording without goals (random sweeps) has nothing to imitate.
                 continue;
             };
             let labels = frame_labels(cal, &t.motions, &t.goal_arrivals, n, stride_frames);
-            let k = t.goal_arrivals.len();
+            let k = t.task_goals();
             for frame in 0..=last_arrival {
                 let steps: Vec<Option<StepLabel>> = (0..horizon)
                     .map(|h| labels.get(frame + h * stride_frames).copied().flatten())

@@ -36,13 +36,17 @@ pub fn normalised(cal: &ActionCalibration, m: &RelativeMotion) -> [f32; AXES] {
     out
 }
 
-/// Checks goal arrivals `(goal, frame)`: goals 0, 1, 2, .. in order at increasing frames, all
-/// inside `0..n_frames`.
-pub fn check_arrivals(arrivals: &[(usize, usize)], n_frames: usize) -> Result<(), PolicyError> {
+/// Checks goal arrivals `(goal, frame)`: frames strictly increasing inside `0..n_frames`, goals
+/// below `goal_count`. A goal may appear again (a scan that repeats its protocol).
+pub fn check_arrivals(
+    arrivals: &[(usize, usize)],
+    n_frames: usize,
+    goal_count: usize,
+) -> Result<(), PolicyError> {
     for (i, &(goal, frame)) in arrivals.iter().enumerate() {
-        if goal != i {
+        if goal >= goal_count {
             return Err(PolicyError::Data(format!(
-                "goal arrival {i} is for goal {goal}: expected goals 0, 1, .. in protocol order"
+                "goal arrival {i} is for goal {goal}: expected < {goal_count} (the task's goals)"
             )));
         }
         if frame >= n_frames {
@@ -52,8 +56,7 @@ pub fn check_arrivals(arrivals: &[(usize, usize)], n_frames: usize) -> Result<()
         }
         if i > 0 && frame <= arrivals[i - 1].1 {
             return Err(PolicyError::Data(format!(
-                "goal {goal} arrives at frame {frame}, not after goal {} (frame {})",
-                i - 1,
+                "goal {goal} arrives at frame {frame}, not after the previous arrival (frame {})",
                 arrivals[i - 1].1
             )));
         }
@@ -61,8 +64,9 @@ pub fn check_arrivals(arrivals: &[(usize, usize)], n_frames: usize) -> Result<()
     Ok(())
 }
 
-/// The goal active at each frame along a demonstration: goal k from just after goal k-1's arrival
-/// up to and including its own arrival frame; `None` after the last arrival (the task is done).
+/// The goal active at each frame along a demonstration: the goal of the first arrival at or
+/// after the frame (so a goal is active up to and including its arrival frame); `None` after the
+/// last arrival (the task is done).
 pub fn goal_schedule(arrivals: &[(usize, usize)], n_frames: usize) -> Vec<Option<usize>> {
     let mut out = vec![None; n_frames];
     let mut start = 0;
@@ -172,12 +176,15 @@ mod tests {
 
     #[test]
     fn bad_arrivals_are_named() {
-        let e = check_arrivals(&[(0, 5), (1, 3)], 10)
+        let e = check_arrivals(&[(0, 5), (1, 3)], 10, 2)
             .unwrap_err()
             .to_string();
         assert!(e.contains("goal 1 arrives at frame 3"), "{e}");
-        let e = check_arrivals(&[(1, 5)], 10).unwrap_err().to_string();
-        assert!(e.contains("protocol order"), "{e}");
-        assert!(check_arrivals(&[(0, 12)], 10).is_err());
+        let e = check_arrivals(&[(2, 5)], 10, 2).unwrap_err().to_string();
+        assert!(e.contains("expected < 2"), "{e}");
+        assert!(check_arrivals(&[(0, 12)], 10, 2).is_err());
+        // A repeated protocol is fine.
+        check_arrivals(&[(0, 2), (1, 4), (0, 6), (1, 8)], 10, 2).unwrap();
+        assert_eq!(goal_schedule(&[(0, 1), (1, 2), (0, 4)], 5)[3], Some(0));
     }
 }

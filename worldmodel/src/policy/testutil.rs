@@ -6,7 +6,7 @@
 use controllers::primitives::{ActionCalibration, RelativeMotion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
 use super::dataset::PolicyTrajectory;
 use super::goal_bank::GoalBank;
@@ -25,7 +25,6 @@ pub fn test_calibration() -> ActionCalibration {
 }
 
 pub struct ToyWorld {
-    pub latent_px: i64,
     /// `[6, 4, h, w]`, each pattern with unit RMS, mutually orthogonal.
     pub basis: Tensor,
     pub base: Tensor,
@@ -36,6 +35,8 @@ pub struct ToyWorld {
 
 impl ToyWorld {
     pub fn new(latent_px: i64, seed: u64) -> Self {
+        // Tiny tensors: one intra-op thread is faster than two fighting other jobs for 2 cores.
+        tch::set_num_threads(1);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let d = 4 * latent_px * latent_px;
         let raw: Vec<f32> = (0..d * 7).map(|_| rng.gen_range(-1.0f32..1.0)).collect();
@@ -53,7 +54,6 @@ impl ToyWorld {
             .view([4, latent_px, latent_px])
             * 0.5;
         ToyWorld {
-            latent_px,
             basis,
             base,
             goals: vec![[0.0; AXES], [0.5, 0.0, 0.0, 0.0, 0.0, -0.5]],
@@ -92,6 +92,11 @@ impl ToyWorld {
         for v in p.iter_mut() {
             *v = rng.gen_range(-1.0..1.0);
         }
+        self.walk_from(p)
+    }
+
+    /// An expert walk from `p` through every goal.
+    pub fn walk_from(&self, mut p: [f64; AXES]) -> PolicyTrajectory {
         let mut latents = vec![self.latent(&p)];
         let mut motions = Vec::new();
         let mut arrivals = Vec::new();
@@ -121,6 +126,7 @@ impl ToyWorld {
             motions,
             goal_arrivals: arrivals,
             goal_offset: 0,
+            goal_count: self.goals.len(),
         }
     }
 }
@@ -148,9 +154,4 @@ impl LatentSimulator for ToyWorld {
         );
         last + moved
     }
-}
-
-#[allow(dead_code)]
-pub fn cpu() -> Device {
-    Device::Cpu
 }

@@ -223,6 +223,8 @@ pub struct Stage2Report {
     pub updates: usize,
     /// Mean reward per transition in each epoch.
     pub epoch_mean_reward: Vec<f64>,
+    /// Mean progress d_t - d_{t+1} toward the active goal per moving step, each epoch.
+    pub epoch_mean_progress: Vec<f64>,
     pub successes: usize,
     pub premature: usize,
     /// Episodes that reached their task's last goal.
@@ -302,10 +304,12 @@ pub fn train_stage2<S: LatentSimulator + ?Sized>(
     let started = Instant::now();
     let (mut update, mut successes, mut premature, mut completed) = (0, 0, 0, 0);
     let mut epoch_mean_reward = Vec::with_capacity(cfg.epochs);
+    let mut epoch_mean_progress = Vec::with_capacity(cfg.epochs);
     let mut order: Vec<usize> = (0..starts.len()).collect();
     for epoch in 0..cfg.epochs {
         order.shuffle(&mut start_rng);
         let (mut reward_sum, mut reward_n) = (0.0, 0usize);
+        let (mut progress_sum, mut progress_n) = (0.0, 0usize);
         for r in 0..rollouts {
             let mut envs: Vec<Env> = (0..b)
                 .map(|i| env_from(starts, order[(r * b + i) % order.len()]))
@@ -450,6 +454,10 @@ pub fn train_stage2<S: LatentSimulator + ?Sized>(
                     let l1: f64 = a_norm.iter().map(|v| v.abs()).sum();
                     let smooth: f64 = a_norm.iter().zip(&prev).map(|(a, p)| (a - p).abs()).sum();
                     let k_i = envs[i].goal as usize;
+                    if !stop[i] {
+                        progress_sum += d_t[i] - d_next[i];
+                        progress_n += 1;
+                    }
                     let mut r_stop = 0.0;
                     if stop[i] {
                         if d_t[i] < tau[k_i] {
@@ -463,7 +471,9 @@ pub fn train_stage2<S: LatentSimulator + ?Sized>(
                         } else {
                             r_stop = -cfg.r_prem;
                             premature += 1;
-                            terminal[i] = 1.0;
+                            if cfg.premature_stop_ends_rollout {
+                                terminal[i] = 1.0;
+                            }
                         }
                     }
                     reward[i] = (cfg.alpha * (d_t[i] - d_next[i]) - cfg.beta * d_next[i] + r_stop
@@ -545,6 +555,7 @@ pub fn train_stage2<S: LatentSimulator + ?Sized>(
             }
         }
         epoch_mean_reward.push(reward_sum / reward_n.max(1) as f64);
+        epoch_mean_progress.push(progress_sum / progress_n.max(1) as f64);
     }
     let seconds = started.elapsed().as_secs_f64();
     model.history.push(format!(
@@ -555,6 +566,7 @@ pub fn train_stage2<S: LatentSimulator + ?Sized>(
         epochs: cfg.epochs,
         updates: update,
         epoch_mean_reward,
+        epoch_mean_progress,
         successes,
         premature,
         completed,
@@ -580,7 +592,7 @@ mod tests {
         let world = ToyWorld::new(8, 21);
         let trajs = synthetic_trajectories(&world, 8, 22);
         let mut model = tiny_model(&world);
-        model.config.stage1.epochs = 6;
+        model.config.stage1.epochs = 12;
         let data = PolicyDataset::new(&trajs, &model.calibration, 4, 4, 1).unwrap();
         let mut seen = 0;
         let report = train_stage1(&mut model, &data, &mut |p| {
@@ -596,8 +608,9 @@ mod tests {
             "loss {first} -> {last}: {:?}",
             report.epoch_loss
         );
+        let m = crate::policy::eval::evaluate(&model, &data, 64, false).unwrap();
         eprintln!(
-            "stage1 tiny: {} windows, {:.1} steps/s, losses {:?}",
+            "stage1 tiny: {} windows, {:.1} steps/s, losses {:?}, {m:?}",
             data.len(),
             report.steps_per_s,
             report.epoch_loss
@@ -609,7 +622,7 @@ mod tests {
         let world = ToyWorld::new(8, 31);
         let trajs = synthetic_trajectories(&world, 2, 32);
         let mut model = tiny_model(&world);
-        model.config.stage2.epochs = 4;
+        model.config.stage2.epochs = 8;
         model.config.stage2.lr = 1e-3;
         let data = PolicyDataset::new(&trajs, &model.calibration, 4, 4, 1).unwrap();
         let report = train_stage2(&mut model, &world, &data, &mut |p| {
@@ -618,10 +631,38 @@ mod tests {
         .unwrap();
         let r = &report.epoch_mean_reward;
         eprintln!(
-            "stage2 tiny: {:.1} updates/s, rewards {r:?}, successes {}, premature {}",
-            report.updates_per_s, report.successes, report.premature
+            "stage2 tiny: {:.1} updates/s, rewards {r:?}, progress {:?}, successes {}, premature {}",
+            report.updates_per_s, report.epoch_mean_progress, report.successes, report.premature
         );
         assert!(r.last().unwrap() > &(r[0] + 0.1), "{r:?}");
+    }
+
+    /// One fixed start, one goal: the best action does not depend on the latent, so a correct
+    /// actor-critic must turn the initial random walk into progress toward the goal.
+    #[test]
+    fn stage2_learns_to_move_toward_the_goal() {
+        let mut world = ToyWorld::new(8, 61);
+        world.goals = vec![[0.0; AXES]];
+        let trajs = vec![world.walk_from([1.2, 0.0, 0.0, 0.0, 0.0, 0.0])];
+        let mut cfg = PolicyConfig::tiny();
+        cfg.stage2.epochs = 40;
+        cfg.stage2.lr = 3e-3;
+        cfg.stage2.rollout_steps = 4;
+
+        let bank = world.bank(4, 7);
+        let mut model = PolicyModel::new(cfg, world.cal.clone(), bank, Device::Cpu).unwrap();
+        let data = PolicyDataset::new(&trajs, &model.calibration, 4, 4, 1).unwrap();
+        let report = train_stage2(&mut model, &world, &data, &mut |_| {}).unwrap();
+        let p = &report.epoch_mean_progress;
+        let n = p.len();
+        let early: f64 = p[..5].iter().sum::<f64>() / 5.0;
+        let late: f64 = p[n - 5..].iter().sum::<f64>() / 5.0;
+        eprintln!(
+            "stage2 fixed start: progress early {early:.5} late {late:.5} (best 0.0156), {} updates, {} successes",
+            report.updates, report.successes
+        );
+        // The best move (large -x) gains 0.25 / 16 = 0.0156 per step.
+        assert!(late > 0.008 && late > early + 0.008, "progress {p:?}");
     }
 
     #[test]
@@ -633,64 +674,5 @@ mod tests {
         let data = PolicyDataset::new(&trajs, &model.calibration, 4, 4, 1).unwrap();
         let e = train_stage2(&mut model, &world, &data, &mut |_| {}).unwrap_err();
         assert!(e.to_string().contains("calibrate"), "{e}");
-    }
-}
-
-#[cfg(test)]
-mod timing {
-    use super::*;
-    use crate::policy::config::PolicyConfig;
-    use crate::policy::testutil::{synthetic_trajectories, ToyWorld};
-    use tch::Device;
-
-    #[test]
-    #[ignore]
-    fn time_parts() {
-        let world = ToyWorld::new(8, 21);
-        let trajs = synthetic_trajectories(&world, 8, 22);
-        let model = PolicyModel::new(
-            PolicyConfig::tiny(),
-            world.cal.clone(),
-            world.bank(4, 7),
-            Device::Cpu,
-        )
-        .unwrap();
-        let data = PolicyDataset::new(&trajs, &model.calibration, 4, 4, 1).unwrap();
-        let idx: Vec<usize> = (0..16).collect();
-        eprintln!("threads {}", tch::get_num_threads());
-        let t = Instant::now();
-        for _ in 0..20 {
-            let _ = data.batch(&idx, Device::Cpu);
-        }
-        eprintln!("batch {:.2} ms", t.elapsed().as_secs_f64() * 50.0);
-        let b = data.batch(&idx, Device::Cpu);
-        let t = Instant::now();
-        for _ in 0..20 {
-            let _ = tch::no_grad(|| model.forward(&b, false));
-        }
-        eprintln!("fwd {:.2} ms", t.elapsed().as_secs_f64() * 50.0);
-        let t = Instant::now();
-        for _ in 0..20 {
-            let _ = tch::no_grad(|| model.net.goal_features(&model.bank));
-        }
-        eprintln!("goal feats {:.2} ms", t.elapsed().as_secs_f64() * 50.0);
-        let t = Instant::now();
-        for _ in 0..20 {
-            let out = model.forward(&b, true);
-            let (l, _) = stage1_loss(&out, &b, &model.config.stage1);
-            l.backward();
-        }
-        eprintln!("fwd+bwd {:.2} ms", t.elapsed().as_secs_f64() * 50.0);
-        tch::set_num_threads(1);
-        let t = Instant::now();
-        for _ in 0..20 {
-            let out = model.forward(&b, true);
-            let (l, _) = stage1_loss(&out, &b, &model.config.stage1);
-            l.backward();
-        }
-        eprintln!(
-            "fwd+bwd 1 thread {:.2} ms",
-            t.elapsed().as_secs_f64() * 50.0
-        );
     }
 }

@@ -25,13 +25,14 @@ pub struct VaeConfig {
 }
 
 impl VaeConfig {
-    /// The CPU-sized VAE for 64 px images (8x8x4 latents).
+    /// The CPU-sized VAE for 64 px images (8x8x4 latents); 16 channels at full resolution keep
+    /// training and decoding cheap on 2 cores.
     pub fn tiny() -> Self {
         Self {
             in_channels: 1,
             out_channels: 1,
             latent_channels: 4,
-            block_out_channels: vec![32, 32, 64, 64],
+            block_out_channels: vec![16, 32, 64, 64],
             layers_per_block: 1,
             norm_num_groups: 8,
             mid_attention: false,

@@ -1,6 +1,11 @@
 //! Conditioning embeddings of the CDiT: diffusion step, time offset and the paper's action
 //! embedding (eq. 5-6). Parameter names follow DiT/NWM (`mlp.0`, `mlp.2`) so PyTorch weights with
 //! those names load.
+//!
+//! The embedding MLPs are Xavier-initialised, not N(0, 0.02) as in DiT: with DiT's init the summed
+//! conditioning is ~0.01 in size and the adaLN layers learn to use the action very slowly; on the
+//! moving-blob test world the action's effect on the predicted noise after 300 steps was ~10x
+//! larger with Xavier init (the paper's formulation is unchanged).
 
 use std::f64::consts::PI;
 
@@ -17,23 +22,6 @@ pub(crate) fn xavier_linear(p: nn::Path, inp: i64, out: i64) -> nn::Linear {
             ws_init: nn::Init::Uniform {
                 lo: -bound,
                 up: bound,
-            },
-            bs_init: Some(nn::Init::Const(0.0)),
-            bias: true,
-        },
-    )
-}
-
-/// Linear with N(0, std) weights and zero bias (DiT's init for the embedding MLPs).
-pub(crate) fn normal_linear(p: nn::Path, inp: i64, out: i64, std: f64) -> nn::Linear {
-    nn::linear(
-        p,
-        inp,
-        out,
-        nn::LinearConfig {
-            ws_init: nn::Init::Randn {
-                mean: 0.0,
-                stdev: std,
             },
             bs_init: Some(nn::Init::Const(0.0)),
             bias: true,
@@ -83,8 +71,8 @@ impl ScalarEmbedder {
     pub fn new(p: &nn::Path, hidden: i64, frequency_dim: i64) -> Self {
         let mlp = p / "mlp";
         Self {
-            fc1: normal_linear(&mlp / "0", frequency_dim, hidden, 0.02),
-            fc2: normal_linear(&mlp / "2", hidden, hidden, 0.02),
+            fc1: xavier_linear(&mlp / "0", frequency_dim, hidden),
+            fc2: xavier_linear(&mlp / "2", hidden, hidden),
             frequency_dim,
         }
     }
@@ -125,8 +113,8 @@ impl ActionEmbedder {
     pub fn new(p: &nn::Path, hidden: i64, frequencies: i64) -> Self {
         let mlp = p / "mlp";
         Self {
-            fc1: normal_linear(&mlp / "0", 2 * frequencies * Self::ACTION_DIM, hidden, 0.02),
-            fc2: normal_linear(&mlp / "2", hidden, hidden, 0.02),
+            fc1: xavier_linear(&mlp / "0", 2 * frequencies * Self::ACTION_DIM, hidden),
+            fc2: xavier_linear(&mlp / "2", hidden, hidden),
             frequencies,
         }
     }

@@ -524,15 +524,12 @@ pub(crate) mod tests {
         c
     }
 
-    /// A few hundred steps on the moving-blob world reduce the held-out loss clearly; the
-    /// checkpoint resumes with the same step count and EMA weights.
-    #[test]
-    fn micro_world_model_learns_moving_blobs_and_resumes() {
+    fn micro_trainer(steps: u64) -> WmTrainer {
         tch::set_num_threads(1);
         tch::manual_seed(0);
         let model = WorldModel::random(micro_config(), Device::Cpu).unwrap();
         let cfg = WmTrainConfig {
-            steps: 300,
+            steps,
             batch_size: 16,
             lr: 1e-3,
             warmup_steps: 20,
@@ -541,7 +538,31 @@ pub(crate) mod tests {
             seed: 1,
             ..Default::default()
         };
-        let mut trainer = WmTrainer::new(model, cfg.clone()).unwrap();
+        WmTrainer::new(model, cfg).unwrap()
+    }
+
+    fn mean(s: &[(u64, f64)]) -> f64 {
+        s.iter().map(|x| x.1).sum::<f64>() / s.len() as f64
+    }
+
+    fn print_curve(losses: &[(u64, f64)]) {
+        let w = (losses.len() / 10).max(1);
+        for k in (0..losses.len()).step_by(w) {
+            let e = (k + w).min(losses.len());
+            eprintln!(
+                "  steps {:4}-{:4}: mean loss {:.4}",
+                losses[k].0,
+                losses[e - 1].0,
+                mean(&losses[k..e])
+            );
+        }
+    }
+
+    /// A few hundred steps on the moving-blob world reduce the held-out loss clearly; the
+    /// checkpoint resumes with the same step count and EMA weights.
+    #[test]
+    fn micro_world_model_learns_moving_blobs_and_resumes() {
+        let mut trainer = micro_trainer(300);
         let held_out = moving_blobs(&mut ChaCha8Rng::seed_from_u64(99), 64);
         let before = trainer.eval_loss(&held_out, 5);
         let dir = tempfile::tempdir().unwrap();
@@ -549,12 +570,9 @@ pub(crate) mod tests {
         let mut src = |rng: &mut ChaCha8Rng, b: usize| Ok(moving_blobs(rng, b));
         let losses = trainer.run(&mut src, Some(&ck), &mut |_| {}).unwrap();
         let after = trainer.eval_loss(&held_out, 5);
-        let mean = |s: &[(u64, f64)]| s.iter().map(|x| x.1).sum::<f64>() / s.len() as f64;
-        let (first, last) = (mean(&losses[..30]), mean(&losses[270..]));
+        let (first, last) = (mean(&losses[..30]), mean(&losses[losses.len() - 30..]));
         eprintln!("held-out loss {before:.4} -> {after:.4}; train {first:.4} -> {last:.4}");
-        for k in (0..300).step_by(30) {
-            eprintln!("  step {:3}: {:.4}", losses[k].0, mean(&losses[k..k + 30]));
-        }
+        print_curve(&losses);
         assert!(
             before > 0.9,
             "zero-init model predicts zero noise: {before}"
@@ -562,8 +580,9 @@ pub(crate) mod tests {
         assert!(after < 0.5 * before, "held-out loss {before} -> {after}");
         assert!(last < 0.6 * first, "training loss {first} -> {last}");
 
-        let mut resumed =
-            WmTrainer::resume(&ck, WmTrainConfig { steps: 310, ..cfg }, Device::Cpu).unwrap();
+        let mut cfg = trainer.config.clone();
+        cfg.steps = 310;
+        let mut resumed = WmTrainer::resume(&ck, cfg, Device::Cpu).unwrap();
         assert_eq!(resumed.step(), 300);
         assert_eq!(
             resumed.eval_loss(&held_out, 5),
@@ -572,6 +591,45 @@ pub(crate) mod tests {
         );
         resumed.run(&mut src, None, &mut |_| {}).unwrap();
         assert_eq!(resumed.step(), 310);
+    }
+
+    /// Longer (about 40 s): after 2000 steps, sampled futures land nearer the true target with
+    /// the true action than with the opposite one. Run with `cargo test -- --ignored`.
+    #[test]
+    #[ignore]
+    fn micro_world_model_becomes_action_conditioned() {
+        let mut trainer = micro_trainer(2000);
+        let mut src = |rng: &mut ChaCha8Rng, b: usize| Ok(moving_blobs(rng, b));
+        let losses = trainer.run(&mut src, None, &mut |_| {}).unwrap();
+        print_curve(&losses);
+        let probe = moving_blobs(&mut ChaCha8Rng::seed_from_u64(7), 16);
+        let acts: Vec<[f64; 6]> = (0..16)
+            .map(|i| {
+                let a = probe.action.get(i);
+                std::array::from_fn(|d| a.double_value(&[d as i64]))
+            })
+            .collect();
+        let neg: Vec<[f64; 6]> = acts.iter().map(|a| a.map(|v| -v)).collect();
+        let s = crate::diffusion::Sampler::Ddim {
+            steps: 10,
+            eta: 0.0,
+        };
+        let m = &trainer.model;
+        let err = |a: &[[f64; 6]]| {
+            let z = m
+                .predict_latent(&probe.context, a, &[0.2; 16], s, 3)
+                .unwrap();
+            (z - &probe.target)
+                .square()
+                .mean(Kind::Float)
+                .double_value(&[])
+        };
+        let (right, wrong) = (err(&acts), err(&neg));
+        eprintln!("sample MSE to target: true action {right:.4}, negated action {wrong:.4}");
+        assert!(
+            right < 0.85 * wrong,
+            "true action {right} vs negated {wrong}"
+        );
     }
 
     #[test]

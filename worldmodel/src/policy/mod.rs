@@ -76,3 +76,6 @@ impl PolicyError {
 
 #[cfg(test)]
 pub(crate) mod testutil;
+
+#[cfg(test)]
+mod recipe;

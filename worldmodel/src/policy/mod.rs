@@ -23,9 +23,9 @@ pub use checkpoint::PolicyModel;
 pub use config::{NetConfig, PolicyConfig, Stage1Config, Stage2Config};
 pub use dataset::{PolicyBatch, PolicyDataset, PolicyTrajectory};
 pub use eval::{evaluate, PolicyMetrics};
-pub use goal_bank::GoalBank;
+pub use goal_bank::{GoalBank, TauCalibration};
 pub use labels::{goal_schedule, StepLabel};
-pub use learned::{LatentEncoder, LearnedPolicy, LearnedPolicyOptions};
+pub use learned::{ActionSource, LatentEncoder, LearnedPolicy, LearnedPolicyOptions};
 pub use net::{PolicyNet, PolicyOutput};
 pub use train::{
     train_stage1, train_stage2, LatentSimulator, Stage1Progress, Stage1Report, Stage2Progress,

@@ -7,6 +7,7 @@ pub mod campaign;
 pub mod cmd;
 pub mod dataset;
 pub mod faults;
+pub mod learned;
 pub mod policies;
 pub mod record;
 pub mod report;

@@ -39,6 +39,10 @@ enum Command {
     Calibrate(cmd::calibrate::CalibrateArgs),
     /// Trajectory datasets for the world model: generate on the twin, or inspect.
     Dataset(cmd::dataset::DatasetArgs),
+    /// Train the learned models: the VAE, the world model, the policy.
+    Train(cmd::train::TrainArgs),
+    /// Evaluate the learned models (world model: paper section IV-B; policy: Table II).
+    Eval(cmd::eval::EvalArgs),
 }
 
 fn main() -> Result<()> {
@@ -60,5 +64,7 @@ fn main() -> Result<()> {
         Command::Compare(a) => cmd::compare::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Dataset(a) => cmd::dataset::run(a),
+        Command::Train(a) => cmd::train::run(a),
+        Command::Eval(a) => cmd::eval::run(a),
     }
 }

@@ -61,8 +61,25 @@ pub enum ImagerSpec {
     /// The ray-based B-mode renderer of the phantom at the true probe pose.
     #[default]
     Bmode,
-    /// The learned world model (needs a checkpoint).
-    WorldModel { checkpoint: PathBuf },
+    /// The learned world model as the renderer (its context bootstrapped from the B-mode
+    /// renderer): a checkpoint from `sonotwin train wm` (relative to the scenario file).
+    WorldModel {
+        checkpoint: PathBuf,
+        /// Frame rate the model was trained at (the dataset's): one new frame per interval.
+        #[serde(default = "default_wm_frame_rate")]
+        frame_rate_hz: f64,
+        /// DDIM steps per frame.
+        #[serde(default = "default_wm_ddim_steps")]
+        ddim_steps: usize,
+    },
+}
+
+fn default_wm_frame_rate() -> f64 {
+    30.0
+}
+
+fn default_wm_ddim_steps() -> usize {
+    10
 }
 
 /// The arm behind the ports.
@@ -337,6 +354,15 @@ impl Scenario {
     }
 
     /// The calibration file to use.
+    /// A path from the scenario file, relative to its folder.
+    pub fn resolve(&self, p: &std::path::Path) -> PathBuf {
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.base_dir.join(p)
+        }
+    }
+
     pub fn calibration_path(&self) -> PathBuf {
         match &self.calibration {
             Some(p) if p.is_absolute() => p.clone(),

@@ -19,9 +19,7 @@ use sim::{BModeImager, PhantomJudge, SharedTwin, Twin};
 
 use crate::policies::{AdversarialPolicy, RandomPolicy, ScriptedExpert};
 use crate::report::TrialRecord;
-use crate::scenario::{
-    ArmSpec, ImagerSpec, Physics, PolicySpec, Scenario, SubjectSelection, TaskKind,
-};
+use crate::scenario::{ArmSpec, Physics, PolicySpec, Scenario, SubjectSelection, TaskKind};
 
 impl TaskKind {
     pub fn phantom_task(self) -> Task {
@@ -39,18 +37,14 @@ pub struct CampaignContext {
     pub subjects: Vec<Subject>,
     pub goal_names: Vec<String>,
     pub tolerances: GoalTolerances,
+    /// The learned models the scenario names (world model imager, learned policy).
+    pub learned: crate::learned::LearnedAssets,
 }
 
 impl CampaignContext {
     pub fn new(scenario: &Scenario) -> Result<Self> {
         if scenario.arm != ArmSpec::Twin {
             bail!("arm = {:?}: campaigns run on the twin; the RealMan driver runs one trial at a time (`sonotwin run` with driver support arrives with the drivers' wiring)", scenario.arm);
-        }
-        if scenario.imager != ImagerSpec::Bmode {
-            bail!(
-                "imager = {:?} is not built yet; use kind = \"bmode\"",
-                scenario.imager
-            );
         }
         let model = Arc::new(KinematicModel::rm65b().context("loading the RM65-B model")?);
         let cal_path = scenario.calibration_path();
@@ -93,6 +87,7 @@ impl CampaignContext {
             subjects,
             goal_names,
             tolerances: GoalTolerances::default(),
+            learned: crate::learned::LearnedAssets::load(scenario)?,
         })
     }
 }
@@ -282,6 +277,12 @@ pub fn run_in_world(
         *base_from_phantom,
     )
     .map_err(|e| anyhow!("{e}"))?;
+    let bmode = crate::learned::trial_imager(
+        &ctx.learned,
+        shared,
+        bmode,
+        stream_seed(*seed, "world_model"),
+    )?;
     let mut imager = crate::faults::trial_imager(
         bmode,
         &scenario.faults,

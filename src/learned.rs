@@ -1,0 +1,116 @@
+//! The learned parts of a trial: the world model as the imager and the learned policy, loaded
+//! once per campaign and handed to each trial.
+//!
+//! libtorch runs one intra-op thread per trial thread here: campaigns already run one trial per
+//! core, and libtorch's own pool on top would oversubscribe the cores.
+
+use std::path::Path;
+
+use anyhow::{anyhow, Context, Result};
+use controllers::{Frame, Imager, PortError};
+use nalgebra::Isometry3;
+use sim::SharedTwin;
+use worldmodel::diffusion::Sampler;
+use worldmodel::imager::{
+    ImagerConfig, ProbePoseSource, ServerConfig, WorldModelImager, WorldModelServer,
+};
+use worldmodel::world_model::WorldModel;
+
+use crate::scenario::{ImagerSpec, Scenario};
+
+/// What every trial of a campaign shares of the learned models.
+#[derive(Default)]
+pub struct LearnedAssets {
+    /// The world model behind the imager (`imager = { kind = "world_model" }`).
+    pub world_model: Option<WorldModelImaging>,
+}
+
+pub struct WorldModelImaging {
+    pub server: WorldModelServer,
+    pub frame_interval_s: f64,
+}
+
+impl LearnedAssets {
+    pub fn load(scenario: &Scenario) -> Result<Self> {
+        let mut assets = LearnedAssets::default();
+        if let ImagerSpec::WorldModel {
+            checkpoint,
+            frame_rate_hz,
+            ddim_steps,
+        } = &scenario.imager
+        {
+            if !(frame_rate_hz.is_finite() && *frame_rate_hz > 0.0) {
+                anyhow::bail!("imager.frame_rate_hz = {frame_rate_hz}: expected > 0");
+            }
+            if *ddim_steps == 0 {
+                anyhow::bail!("imager.ddim_steps = 0: expected at least 1");
+            }
+            let path = scenario.resolve(checkpoint);
+            tch::set_num_threads(1);
+            let model = load_world_model(&path)?;
+            let server = WorldModelServer::start(
+                model,
+                ServerConfig {
+                    sampler: Sampler::Ddim {
+                        steps: *ddim_steps,
+                        eta: 0.0,
+                    },
+                    ..ServerConfig::default()
+                },
+            )
+            .map_err(|e| anyhow!("{e}"))?;
+            assets.world_model = Some(WorldModelImaging {
+                server,
+                frame_interval_s: 1.0 / frame_rate_hz,
+            });
+        }
+        Ok(assets)
+    }
+}
+
+fn load_world_model(path: &Path) -> Result<WorldModel> {
+    WorldModel::load(path, worldmodel::default_device())
+        .with_context(|| format!("imager.checkpoint: loading world model {}", path.display()))
+}
+
+/// The twin's true probe pose, as the world model's motion input.
+pub struct TwinProbePose(pub SharedTwin);
+
+impl ProbePoseSource for TwinProbePose {
+    fn probe_pose(&mut self) -> Result<(f64, Isometry3<f64>), PortError> {
+        let t = self.0.borrow();
+        Ok((t.time_s(), t.true_probe_pose()))
+    }
+}
+
+/// Any imager behind one type (the fault decorators take a concrete one).
+pub struct AnyImager(pub Box<dyn Imager>);
+
+impl Imager for AnyImager {
+    fn capture(&mut self) -> Result<Frame, PortError> {
+        self.0.capture()
+    }
+}
+
+/// The trial's imager: the B-mode renderer, or the world model bootstrapped from it.
+pub fn trial_imager(
+    assets: &LearnedAssets,
+    twin: &SharedTwin,
+    bmode: sim::BModeImager,
+    seed: u64,
+) -> Result<AnyImager> {
+    let Some(wm) = &assets.world_model else {
+        return Ok(AnyImager(Box::new(bmode)));
+    };
+    let imager = WorldModelImager::new(
+        wm.server.client(),
+        Box::new(TwinProbePose(twin.clone())),
+        Box::new(bmode),
+        ImagerConfig {
+            frame_interval_s: wm.frame_interval_s,
+            seed,
+        },
+    )
+    .map_err(|e| anyhow!("{e}"))?;
+    Ok(AnyImager(Box::new(imager)))
+}

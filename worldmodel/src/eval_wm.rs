@@ -1,0 +1,274 @@
+//! World-model evaluation as the paper's section IV-B: per trajectory group and time offset,
+//! frame quality of predicted futures against the true frames, forward-inverse recovery, and the
+//! zero-action control.
+//!
+//! - **Prediction**: from `c` true context frames ending at `t` and the true action a(t -> t+h),
+//!   sample the frame at `t + h`; SSIM and PSNR against the true frame. The same with a zero
+//!   action is the control: a model that ignores actions scores the same on both.
+//! - **Forward-inverse recovery**: roll forward with a(t -> t+h), then from the sliding context
+//!   (the predicted latent appended) roll back with the inverse motion over the same offset;
+//!   compare with the frame at `t`. The control rolls with zero actions both ways. The table's
+//!   "recovery minus zero-action" is the paper's measure of action awareness.
+//!
+//! LPIPS needs its network weights; without them only SSIM and PSNR are reported.
+//! Every sample draws its noise from a seed derived from the evaluation seed and the window,
+//! so a report is reproducible.
+
+use std::collections::HashMap;
+
+use controllers::primitives::RelativeMotion;
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::data::{Dataset, Group, Split, WindowSampler};
+use crate::diffusion::Sampler;
+use crate::metrics::{psnr, ssim, to_unit};
+use crate::world_model::{WorldModel, WorldModelError};
+
+/// What to evaluate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WmEvalConfig {
+    pub horizons_s: Vec<f64>,
+    /// Windows per group and horizon (evenly spread over the available ones).
+    pub windows: usize,
+    pub sampler: Sampler,
+    pub seed: u64,
+    pub split: Split,
+}
+
+impl Default for WmEvalConfig {
+    fn default() -> Self {
+        WmEvalConfig {
+            horizons_s: vec![0.5, 1.0, 5.0, 10.0, 20.0, 30.0],
+            windows: 16,
+            sampler: Sampler::default(),
+            seed: 0,
+            split: Split::Test,
+        }
+    }
+}
+
+/// Mean SSIM and PSNR (dB) of one measurement.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Quality {
+    pub ssim: f64,
+    pub psnr_db: f64,
+}
+
+/// One group at one time offset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HorizonRow {
+    pub group: Group,
+    pub horizon_s: f64,
+    pub windows: usize,
+    pub prediction: Quality,
+    pub prediction_zero_action: Quality,
+    pub recovery: Quality,
+    pub recovery_zero_action: Quality,
+}
+
+impl HorizonRow {
+    /// Prediction with the true action minus with zero action (SSIM).
+    pub fn prediction_gain_ssim(&self) -> f64 {
+        self.prediction.ssim - self.prediction_zero_action.ssim
+    }
+    /// The paper's recovery minus zero-action (SSIM).
+    pub fn recovery_gain_ssim(&self) -> f64 {
+        self.recovery.ssim - self.recovery_zero_action.ssim
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WmEvalReport {
+    pub config: WmEvalConfig,
+    pub rows: Vec<HorizonRow>,
+}
+
+impl WmEvalReport {
+    /// A table a person can read.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        s.push_str("Group   | Horizon | Windows | Pred SSIM | Zero-a SSIM | Gain   | Pred PSNR | Zero-a PSNR | Recov SSIM | Zero-a recov | Recov - zero\n");
+        s.push_str("--------+---------+---------+-----------+-------------+--------+-----------+-------------+------------+--------------+-------------\n");
+        for r in &self.rows {
+            s.push_str(&format!(
+                "{:<7} | {:>5.1} s | {:>7} | {:>9.3} | {:>11.3} | {:>+6.3} | {:>9.2} | {:>11.2} | {:>10.3} | {:>12.3} | {:>+12.3}\n",
+                r.group.name(),
+                r.horizon_s,
+                r.windows,
+                r.prediction.ssim,
+                r.prediction_zero_action.ssim,
+                r.prediction_gain_ssim(),
+                r.prediction.psnr_db,
+                r.prediction_zero_action.psnr_db,
+                r.recovery.ssim,
+                r.recovery_zero_action.ssim,
+                r.recovery_gain_ssim(),
+            ));
+        }
+        s
+    }
+}
+
+fn mix(seed: u64, a: u64, b: u64) -> u64 {
+    let mut z =
+        seed ^ a.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ b.wrapping_mul(0xd1b5_4a32_d192_ed03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+fn inverse(a: &[f64; 6]) -> [f64; 6] {
+    let inv = RelativeMotion(*a).to_isometry().inverse();
+    RelativeMotion::between(&nalgebra::Isometry3::identity(), &inv).0
+}
+
+struct Accum {
+    ssim: f64,
+    psnr: f64,
+    n: usize,
+}
+
+impl Accum {
+    fn new() -> Self {
+        Accum {
+            ssim: 0.0,
+            psnr: 0.0,
+            n: 0,
+        }
+    }
+    fn add(&mut self, a: &[u8], b: &[u8], px: usize) -> Result<(), WorldModelError> {
+        let (a, b) = (to_unit(a), to_unit(b));
+        self.ssim += ssim(&a, &b, px, px).map_err(|e| WorldModelError::Input(e.to_string()))?;
+        // Identical frames give an infinite PSNR; cap at 100 dB so means stay finite.
+        self.psnr += psnr(&a, &b, px, px)
+            .map_err(|e| WorldModelError::Input(e.to_string()))?
+            .min(100.0);
+        self.n += 1;
+        Ok(())
+    }
+    fn quality(&self) -> Quality {
+        let n = self.n.max(1) as f64;
+        Quality {
+            ssim: self.ssim / n,
+            psnr_db: self.psnr / n,
+        }
+    }
+}
+
+/// Evaluates `model` on `dataset` (see the module docs).
+pub fn evaluate_wm(
+    model: &WorldModel,
+    dataset: &Dataset,
+    config: &WmEvalConfig,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<WmEvalReport, WorldModelError> {
+    let px = model.image_px();
+    if dataset.image_px() != px {
+        return Err(WorldModelError::Input(format!(
+            "{}: frames are {} px, the model's {px} px",
+            dataset.root.display(),
+            dataset.image_px()
+        )));
+    }
+    let c = model.context_frames();
+    let mut latents: HashMap<usize, Tensor> = HashMap::new();
+    let mut rows = Vec::new();
+    let total = Group::ALL.len() * config.horizons_s.len();
+    let mut done = 0;
+    for group in Group::ALL {
+        let sampler = match WindowSampler::new(dataset, config.split, &[group]) {
+            Ok(s) => s,
+            Err(_) => continue,
+        };
+        for &h in &config.horizons_s {
+            done += 1;
+            let all = sampler.wm_windows_at(c, h, 1);
+            if all.is_empty() {
+                progress(done, total);
+                continue;
+            }
+            let n = config.windows.max(1).min(all.len());
+            let picked: Vec<_> = (0..n).map(|i| &all[i * all.len() / n]).collect();
+            for w in &picked {
+                if let std::collections::hash_map::Entry::Vacant(e) = latents.entry(w.trajectory) {
+                    let t = &dataset.trajectories[w.trajectory];
+                    e.insert(model.encode_frames(&t.frames, t.len())?);
+                }
+            }
+            let ctx: Vec<Tensor> = picked
+                .iter()
+                .map(|w| {
+                    let idx: Vec<i64> = w.context.iter().map(|&i| i as i64).collect();
+                    latents[&w.trajectory].index_select(0, &Tensor::from_slice(&idx))
+                })
+                .collect();
+            let ctx = Tensor::stack(&ctx, 0);
+            let actions: Vec<[f64; 6]> = picked.iter().map(|w| w.action).collect();
+            let back: Vec<[f64; 6]> = actions.iter().map(inverse).collect();
+            let zeros = vec![[0.0; 6]; n];
+            let dts: Vec<f64> = picked.iter().map(|w| w.dt_s).collect();
+            let seeds: Vec<u64> = picked
+                .iter()
+                .map(|w| mix(config.seed, w.trajectory as u64, w.target as u64))
+                .collect();
+            let seeds_back: Vec<u64> = seeds.iter().map(|&s| mix(s, 1, 1)).collect();
+            let roll = |context: &Tensor, acts: &[[f64; 6]], seeds: &[u64]| {
+                model.predict_latent_seeded(context, acts, &dts, config.sampler, seeds)
+            };
+            let slide = |context: &Tensor, z: &Tensor| {
+                Tensor::cat(&[context.narrow(1, 1, c as i64 - 1), z.unsqueeze(1)], 1)
+            };
+            let fwd = roll(&ctx, &actions, &seeds)?;
+            let fwd_zero = roll(&ctx, &zeros, &seeds)?;
+            let rec = roll(&slide(&ctx, &fwd), &back, &seeds_back)?;
+            let rec_zero = roll(&slide(&ctx, &fwd_zero), &zeros, &seeds_back)?;
+            let (fwd, fwd_zero, rec, rec_zero) = (
+                model.decode_frames(&fwd),
+                model.decode_frames(&fwd_zero),
+                model.decode_frames(&rec),
+                model.decode_frames(&rec_zero),
+            );
+            let (mut p, mut pz, mut r, mut rz) =
+                (Accum::new(), Accum::new(), Accum::new(), Accum::new());
+            for (i, w) in picked.iter().enumerate() {
+                let t = &dataset.trajectories[w.trajectory];
+                let target = t.frame(w.target);
+                let start = t.frame(*w.context.last().unwrap_or(&0));
+                p.add(&fwd[i], target, px)?;
+                pz.add(&fwd_zero[i], target, px)?;
+                r.add(&rec[i], start, px)?;
+                rz.add(&rec_zero[i], start, px)?;
+            }
+            rows.push(HorizonRow {
+                group,
+                horizon_s: h,
+                windows: n,
+                prediction: p.quality(),
+                prediction_zero_action: pz.quality(),
+                recovery: r.quality(),
+                recovery_zero_action: rz.quality(),
+            });
+            progress(done, total);
+        }
+    }
+    Ok(WmEvalReport {
+        config: config.clone(),
+        rows,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inverse_motion_undoes_the_motion() {
+        let a = [0.01, -0.002, 0.003, 0.1, -0.05, 0.2];
+        let there = RelativeMotion(a).to_isometry();
+        let back = RelativeMotion(inverse(&a)).to_isometry();
+        let id = there * back;
+        assert!(id.translation.vector.norm() < 1e-12);
+        assert!(id.rotation.angle() < 1e-12);
+    }
+}

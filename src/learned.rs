@@ -4,25 +4,36 @@
 //! libtorch runs one intra-op thread per trial thread here: campaigns already run one trial per
 //! core, and libtorch's own pool on top would oversubscribe the cores.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context, Result};
-use controllers::{Frame, Imager, PortError};
+use controllers::{Frame, Imager, Policy, PortError};
 use nalgebra::Isometry3;
 use sim::SharedTwin;
+use tch::{Device, Tensor};
 use worldmodel::diffusion::Sampler;
 use worldmodel::imager::{
-    ImagerConfig, ProbePoseSource, ServerConfig, WorldModelImager, WorldModelServer,
+    resize_frame, ImagerConfig, ProbePoseSource, ServerConfig, WorldModelImager, WorldModelServer,
 };
+use worldmodel::policy::{LearnedPolicy, LearnedPolicyOptions, PolicyModel};
 use worldmodel::world_model::WorldModel;
 
-use crate::scenario::{ImagerSpec, Scenario};
+use crate::scenario::{ImagerSpec, PolicySpec, Scenario};
 
 /// What every trial of a campaign shares of the learned models.
 #[derive(Default)]
 pub struct LearnedAssets {
     /// The world model behind the imager (`imager = { kind = "world_model" }`).
     pub world_model: Option<WorldModelImaging>,
+    /// The learned policy's files (`[policy] kind = "learned"`), loaded once per trial.
+    pub policy: Option<LearnedPolicyFiles>,
+}
+
+pub struct LearnedPolicyFiles {
+    pub checkpoint: PathBuf,
+    pub world_model: PathBuf,
+    pub stop_threshold: f64,
+    pub sample: bool,
 }
 
 pub struct WorldModelImaging {
@@ -64,7 +75,74 @@ impl LearnedAssets {
                 frame_interval_s: 1.0 / frame_rate_hz,
             });
         }
+        if let PolicySpec::Learned {
+            checkpoint,
+            world_model,
+            stop_threshold,
+            sample,
+        } = &scenario.policy
+        {
+            tch::set_num_threads(1);
+            let files = LearnedPolicyFiles {
+                checkpoint: scenario.resolve(checkpoint),
+                world_model: scenario.resolve(world_model),
+                stop_threshold: *stop_threshold,
+                sample: *sample,
+            };
+            // Load once here so a bad file fails the campaign before any trial starts.
+            PolicyModel::load(&files.checkpoint, Device::Cpu).with_context(|| {
+                format!("policy.checkpoint: loading {}", files.checkpoint.display())
+            })?;
+            load_world_model(&files.world_model)
+                .with_context(|| "policy.world_model".to_string())?;
+            assets.policy = Some(files);
+        }
         Ok(assets)
+    }
+
+    /// A fresh learned policy for one trial (its own copy of the weights: trials run on their
+    /// own threads, and a policy holds per-trial state).
+    pub fn policy(&self, seed: u64) -> Result<Box<dyn Policy>> {
+        let Some(files) = &self.policy else {
+            anyhow::bail!("policy kind = \"learned\" but no learned policy was loaded");
+        };
+        let model = PolicyModel::load(&files.checkpoint, Device::Cpu)
+            .with_context(|| format!("policy.checkpoint {}", files.checkpoint.display()))?;
+        let wm = load_world_model(&files.world_model)?;
+        let px = wm.image_px();
+        let encoder = move |pixels: &[u8], w: usize, h: usize| -> Tensor {
+            let frame = Frame {
+                time_s: 0.0,
+                width: w,
+                height: h,
+                pixels: pixels.to_vec(),
+            };
+            let small = resize_frame(&frame, px);
+            match wm.encode_frames(&small, 1) {
+                Ok(z) => z.get(0),
+                Err(e) => {
+                    tracing::error!("learned policy encoder: {e}");
+                    Tensor::zeros(
+                        [
+                            wm.config.cdit.latent_channels,
+                            wm.config.cdit.latent_px,
+                            wm.config.cdit.latent_px,
+                        ],
+                        (tch::Kind::Float, Device::Cpu),
+                    )
+                }
+            }
+        };
+        let options = LearnedPolicyOptions {
+            stop_threshold: files.stop_threshold,
+            sample_seed: files.sample.then_some(seed),
+            ..LearnedPolicyOptions::default()
+        };
+        Ok(Box::new(LearnedPolicy::new(
+            model,
+            Box::new(encoder),
+            options,
+        )))
     }
 }
 

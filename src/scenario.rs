@@ -106,6 +106,24 @@ pub enum PolicySpec {
     },
     /// A deliberately bad policy for safety campaigns.
     Adversarial { adversary: Adversary },
+    /// The learned goal-conditioned policy (`sonotwin train policy`): it sees only images and its
+    /// measured motions. Paths are relative to the scenario file.
+    Learned {
+        checkpoint: PathBuf,
+        /// The world model whose frozen VAE encodes the frames (the one the policy trained with).
+        world_model: PathBuf,
+        /// Stop when the stop head's probability exceeds this.
+        #[serde(default = "default_stop_threshold")]
+        stop_threshold: f64,
+        /// Sample axis, bin and stop from the heads (seeded per trial) instead of taking the
+        /// most likely ones.
+        #[serde(default)]
+        sample: bool,
+    },
+}
+
+fn default_stop_threshold() -> f64 {
+    0.5
 }
 
 fn default_random_stop() -> f64 {
@@ -324,6 +342,11 @@ impl Scenario {
         if let PolicySpec::Random { stop_probability } = &self.policy {
             if !(0.0..=1.0).contains(stop_probability) {
                 bail!("policy.stop_probability = {stop_probability}: expected a probability");
+            }
+        }
+        if let PolicySpec::Learned { stop_threshold, .. } = &self.policy {
+            if !(0.0..=1.0).contains(stop_threshold) {
+                bail!("policy.stop_threshold = {stop_threshold}: expected a probability");
             }
         }
         self.faults.validate()?;

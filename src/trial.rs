@@ -144,10 +144,11 @@ pub(crate) fn sample_start_pose(
 /// The policy of a trial.
 pub fn build_policy(
     spec: &PolicySpec,
-    calibration: &ActionCalibration,
+    ctx: &CampaignContext,
     seed: u64,
-) -> Box<dyn Policy> {
-    match spec {
+) -> Result<Box<dyn Policy>> {
+    let calibration = &ctx.calibration;
+    Ok(match spec {
         PolicySpec::Expert(cfg) => {
             Box::new(ScriptedExpert::new(cfg.clone(), calibration.clone(), seed))
         }
@@ -155,7 +156,8 @@ pub fn build_policy(
             Box::new(RandomPolicy::new(seed, *stop_probability))
         }
         PolicySpec::Adversarial { adversary } => Box::new(AdversarialPolicy::new(*adversary, seed)),
-    }
+        PolicySpec::Learned { .. } => ctx.learned.policy(seed)?,
+    })
 }
 
 /// The physical set-up of one trial: the subject's phantom placed in `base` and the twin with
@@ -298,11 +300,7 @@ pub fn run_in_world(
         *base_from_phantom,
     );
     let mut policy = crate::faults::policy::FaultyPolicy::new(
-        build_policy(
-            &scenario.policy,
-            &ctx.calibration,
-            stream_seed(*seed, "policy"),
-        ),
+        build_policy(&scenario.policy, ctx, stream_seed(*seed, "policy"))?,
         &tf.plan,
         tf.trace.clone(),
         stream_seed(*seed, "adversary"),

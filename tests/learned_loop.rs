@@ -191,14 +191,13 @@ fn dataset_to_models_to_a_closed_loop_trial() {
     PolicyModel::load(&policy_path, Device::Cpu).expect("policy reloads");
 
     // The closed loop with both learned parts.
-    let text = format!(
-        r#"
+    let text = r#"
 name = "learned_toy"
 task = "carotid"
 trials = 1
 seed = 5
 subjects = "train"
-imager = {{ kind = "world_model", checkpoint = "wm", frame_rate_hz = 5.0, ddim_steps = 2 }}
+imager = { kind = "world_model", checkpoint = "wm", frame_rate_hz = 5.0, ddim_steps = 2 }
 
 [policy]
 kind = "learned"
@@ -208,8 +207,7 @@ world_model = "wm"
 [episode]
 max_time_s = 2.0
 premature_stop = "ignore"   # an untrained policy stops anywhere; keep the loop running
-"#
-    );
+"#;
     let scenario_path = dir.path().join("learned.toml");
     std::fs::write(&scenario_path, text).unwrap();
     let s = Scenario::load(&scenario_path).expect("scenario");

@@ -16,4 +16,11 @@ fn main() {
             std::path::Path::new(&d).join("lib").display()
         );
     }
+    // `--features cuda`: keep libtorch_cuda among the binary's needed libraries (rustc links
+    // --as-needed and nothing calls into it by name, so CUDA would read as unavailable).
+    if std::env::var_os("CARGO_FEATURE_CUDA").is_some() {
+        println!("cargo::rustc-link-arg=-Wl,--no-as-needed");
+        println!("cargo::rustc-link-arg=-ltorch_cuda");
+        println!("cargo::rustc-link-arg=-Wl,--as-needed");
+    }
 }

@@ -109,8 +109,10 @@ fn streaming_follows_and_rules_are_enforced_before_sending() {
     let mut target = start;
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_millis(400) {
-        // 0.5 deg per 5 ms call: 100 deg/s, within the rules at a 10 ms period.
-        target[5] = start[5] + (t0.elapsed().as_secs_f64() * 100f64.to_radians());
+        // 0.25 deg per ~5 ms call: ~50 deg/s, within the rules at a 10 ms period. A fixed step per
+        // call (not a ramp in wall time) so a loaded machine that stalls this thread slows the
+        // motion instead of making the next frame jump past the 150 deg/s rule.
+        target[5] += 0.25f64.to_radians();
         c.stream_joint_target(&target).unwrap();
         std::thread::sleep(Duration::from_millis(5));
         let _ = c.read_state().unwrap();

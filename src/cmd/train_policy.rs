@@ -37,6 +37,9 @@ pub struct PolicyArgs {
     /// The paper's ablation: no goal conditioning.
     #[arg(long)]
     pub no_goal: bool,
+    /// Do not feed the previous actions to the network (see `NetConfig::action_history`).
+    #[arg(long)]
+    pub no_action_history: bool,
     /// Override the config's epochs.
     #[arg(long)]
     pub epochs: Option<usize>,
@@ -67,6 +70,9 @@ fn config(a: &PolicyArgs) -> Result<PolicyConfig> {
     };
     if a.no_goal {
         c.net.goal_conditioning = false;
+    }
+    if a.no_action_history {
+        c.net.action_history = false;
     }
     if let Some(e) = a.epochs {
         c.stage1.epochs = e;

@@ -47,6 +47,16 @@ pub struct NetConfig {
     /// Goal conditioning on (the paper's method) or off (the paper's "no goal plane" ablation:
     /// no goal encoder, the step feature sees only the context).
     pub goal_conditioning: bool,
+    /// Feed the previous relative actions as tokens (the paper's inputs). Off, the policy sees
+    /// only frames and goals: cloned from demonstrations whose actions persist from step to
+    /// step, a policy that sees its own previous actions learns to repeat them (offline that is
+    /// accurate, in the closed loop it locks onto one axis until a limit).
+    #[serde(default = "default_true")]
+    pub action_history: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 /// Stage 1: supervised imitation, L_sup = l_axis CE_axis + l_bin CE_bin + l_stop CE_stop.
@@ -148,6 +158,7 @@ impl PolicyConfig {
                 dropout: 0.1,
                 goal_samples: 8,
                 goal_conditioning: true,
+                action_history: true,
             },
             stage1: Stage1Config {
                 l_axis: 1.0,
@@ -204,6 +215,7 @@ impl PolicyConfig {
             dropout: 0.0,
             goal_samples: 4,
             goal_conditioning: true,
+            action_history: true,
         };
         c.stage1.lr = 1e-3;
         c.stage1.batch_size = 16;

@@ -241,7 +241,11 @@ impl PolicyNet {
         let h = self.cfg.horizon as i64;
         let d = self.cfg.d_model as i64;
         let frame_tok = self.frames.forward(&latents.flatten(0, 1)).view([b, c, d]);
-        let act_tok = prev_actions.to_kind(Kind::Float).apply(&self.action_proj);
+        let act_tok = if self.cfg.action_history {
+            prev_actions.to_kind(Kind::Float).apply(&self.action_proj)
+        } else {
+            prev_actions.zeros_like().to_kind(Kind::Float).apply(&self.action_proj)
+        };
         let tokens = Tensor::stack(&[frame_tok, act_tok], 2).view([b, 2 * c, d]);
         let mut x = Tensor::cat(&[self.cls.expand([b, 1, d], false), tokens], 1) + &self.pos;
         for blk in &self.blocks {

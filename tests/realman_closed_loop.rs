@@ -106,11 +106,8 @@ fn run(
     imager: &mut dyn Imager,
     judge: &mut dyn GoalJudge,
 ) -> EpisodeOutcome {
-    let mut policy = build_policy(
-        &p.scenario.policy,
-        &p.ctx.calibration,
-        stream_seed(p.seed, "policy"),
-    );
+    let mut policy =
+        build_policy(&p.scenario.policy, &p.ctx, stream_seed(p.seed, "policy")).expect("policy");
     let kin = ArmKinematics::new(p.ctx.model.clone());
     let control = p.scenario.control.hybrid();
     let setup = EpisodeSetup {

@@ -244,7 +244,10 @@ impl PolicyNet {
         let act_tok = if self.cfg.action_history {
             prev_actions.to_kind(Kind::Float).apply(&self.action_proj)
         } else {
-            prev_actions.zeros_like().to_kind(Kind::Float).apply(&self.action_proj)
+            prev_actions
+                .zeros_like()
+                .to_kind(Kind::Float)
+                .apply(&self.action_proj)
         };
         let tokens = Tensor::stack(&[frame_tok, act_tok], 2).view([b, 2 * c, d]);
         let mut x = Tensor::cat(&[self.cls.expand([b, 1, d], false), tokens], 1) + &self.pos;

@@ -50,6 +50,10 @@ pub struct PolicyArgs {
     pub calibration: Option<PathBuf>,
     #[arg(long)]
     pub cache: Option<PathBuf>,
+    /// Stage 2: rollouts start every this many frames of the training trajectories (each
+    /// rollout step is a world-model sample, so every frame would take hours on a CPU).
+    #[arg(long, default_value_t = 30)]
+    pub start_stride: usize,
     #[arg(long, default_value_t = 1)]
     pub torch_threads: i32,
 }
@@ -172,7 +176,13 @@ pub fn run(a: PolicyArgs) -> Result<()> {
             if a.seed.is_some() {
                 model.config.stage2.seed = c.stage2.seed;
             }
-            let starts = policy_windows(&model, &pdata.train)?;
+            let starts = worldmodel::policy::PolicyDataset::new(
+                &pdata.train,
+                &model.calibration,
+                model.config.net.context_frames,
+                model.config.net.horizon,
+                a.start_stride.max(1),
+            )?;
             let pb = bar(0, 0, "policy stage 2");
             let report = train_stage2(&mut model, &wm, &starts, &mut |p| {
                 pb.set_length(p.total_updates as u64);

@@ -8,9 +8,9 @@
 //! frame (force-control motion on z/rz included: it is the measured pose, not the commanded
 //! action) and the time offset, autoregressively with a sliding context.
 //!
-//! Frames are made at the model's training frame spacing (`frame_interval_s`): a capture in
-//! between returns the previous frame unchanged (same capture time), as a scanner at that frame
-//! rate would.
+//! Frames are made at the model's training frame spacing (`frame_interval_s`): a capture less
+//! than three quarters of it after the last frame returns that frame unchanged (same capture
+//! time), as a scanner at that frame rate would.
 //!
 //! Parallel trials share one [`WorldModelServer`]: a thread that owns the model and gathers
 //! the requests that arrive together into one batched forward. Each request carries its own
@@ -402,7 +402,9 @@ impl Imager for WorldModelImager {
         let (t, pose) = self.pose.probe_pose()?;
         let shape = self.client.shape();
         if let Some((t_last, _, frame)) = &self.last {
-            if t - t_last < self.config.frame_interval_s - 1e-9 {
+            // Three quarters of the interval: a 30 Hz loop on a 1 kHz clock ticks at 33 and
+            // 34 ms, and a strict test would skip every 33 ms tick.
+            if t - t_last < 0.75 * self.config.frame_interval_s {
                 return Ok(frame.clone());
             }
         }

@@ -252,3 +252,25 @@ world_model = "nope_wm"
     assert!(err.contains("policy.checkpoint"), "{err}");
     assert!(err.contains("nope"), "{err}");
 }
+
+#[test]
+fn shipped_learned_scenarios_load_their_checkpoints_and_run() {
+    tch::set_num_threads(1);
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+    for name in [
+        "carotid_learned.toml",
+        "thyroid_learned.toml",
+        "carotid_wm_imager.toml",
+    ] {
+        let mut s = Scenario::load(&dir.join(name)).expect("shipped scenario loads");
+        s.episode.max_time_s = 2.5;
+        let ctx = CampaignContext::new(&s).unwrap_or_else(|e| panic!("{name}: {e:#}"));
+        let run = run_trial(&ctx, &s, 0, s.seed, &mut NoObserver)
+            .unwrap_or_else(|e| panic!("{name}: {e:#}"));
+        assert!(
+            run.record.outcome.steps > 0,
+            "{name}: {:?}",
+            run.record.outcome
+        );
+    }
+}

@@ -54,6 +54,9 @@ pub struct PolicyArgs {
     /// rollout step is a world-model sample, so every frame would take hours on a CPU).
     #[arg(long, default_value_t = 30)]
     pub start_stride: usize,
+    /// Stage 2: DDIM steps of each world-model rollout step (the cost of stage 2).
+    #[arg(long, default_value_t = 2)]
+    pub sim_ddim_steps: usize,
     #[arg(long, default_value_t = 1)]
     pub torch_threads: i32,
 }
@@ -94,8 +97,12 @@ pub fn run(a: PolicyArgs) -> Result<()> {
     let group = task_group(&a.task)?;
     let data = load_dataset(&a.data)?;
     let device = worldmodel::default_device();
-    let wm = WorldModel::load(&a.wm, device)
+    let mut wm = WorldModel::load(&a.wm, device)
         .with_context(|| format!("--wm: loading world model {}", a.wm.display()))?;
+    wm.sampler = worldmodel::diffusion::Sampler::Ddim {
+        steps: a.sim_ddim_steps.max(1),
+        eta: 0.0,
+    };
     let cache = a
         .cache
         .clone()

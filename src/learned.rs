@@ -15,7 +15,9 @@ use worldmodel::diffusion::Sampler;
 use worldmodel::imager::{
     resize_frame, ImagerConfig, ProbePoseSource, ServerConfig, WorldModelImager, WorldModelServer,
 };
-use worldmodel::policy::{LearnedPolicy, LearnedPolicyOptions, PolicyModel};
+use worldmodel::policy::{
+    LatentEncoder, LearnedPolicy, LearnedPolicyOptions, PolicyError, PolicyModel,
+};
 use worldmodel::world_model::WorldModel;
 
 use crate::scenario::{ImagerSpec, PolicySpec, Scenario};
@@ -109,30 +111,7 @@ impl LearnedAssets {
         let model = PolicyModel::load(&files.checkpoint, Device::Cpu)
             .with_context(|| format!("policy.checkpoint {}", files.checkpoint.display()))?;
         let wm = load_world_model(&files.world_model)?;
-        let px = wm.image_px();
-        let encoder = move |pixels: &[u8], w: usize, h: usize| -> Tensor {
-            let frame = Frame {
-                time_s: 0.0,
-                width: w,
-                height: h,
-                pixels: pixels.to_vec(),
-            };
-            let small = resize_frame(&frame, px);
-            match wm.encode_frames(&small, 1) {
-                Ok(z) => z.get(0),
-                Err(e) => {
-                    tracing::error!("learned policy encoder: {e}");
-                    Tensor::zeros(
-                        [
-                            wm.config.cdit.latent_channels,
-                            wm.config.cdit.latent_px,
-                            wm.config.cdit.latent_px,
-                        ],
-                        (tch::Kind::Float, Device::Cpu),
-                    )
-                }
-            }
-        };
+        let encoder = VaeEncoder(wm);
         let options = LearnedPolicyOptions {
             stop_threshold: files.stop_threshold,
             sample_seed: files.sample.then_some(seed),
@@ -149,6 +128,27 @@ impl LearnedAssets {
 fn load_world_model(path: &Path) -> Result<WorldModel> {
     WorldModel::load(path, worldmodel::default_device())
         .with_context(|| format!("imager.checkpoint: loading world model {}", path.display()))
+}
+
+/// The world model's frozen VAE as the learned policy's frame encoder (frames resized to the
+/// model's size the way the training frames were).
+struct VaeEncoder(WorldModel);
+
+impl LatentEncoder for VaeEncoder {
+    fn encode(&self, pixels: &[u8], width: usize, height: usize) -> Result<Tensor, PolicyError> {
+        let frame = Frame {
+            time_s: 0.0,
+            width,
+            height,
+            pixels: pixels.to_vec(),
+        };
+        let small = resize_frame(&frame, self.0.image_px());
+        let z = self
+            .0
+            .encode_frames(&small, 1)
+            .map_err(|e| PolicyError::Data(format!("learned policy encoder: {e}")))?;
+        Ok(z.get(0))
+    }
 }
 
 /// The twin's true probe pose, as the world model's motion input.

@@ -4,9 +4,16 @@
 //! component derives its own stream from the trial seed *by name*, so adding a component never
 //! changes the draws of the others.
 
-/// SplitMix64 finaliser: a cheap, well-mixed bijection on `u64`.
-pub fn mix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+/// The SplitMix64 golden-ratio increment.
+pub const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64 step: a cheap, well-mixed bijection on `u64`.
+pub fn mix64(z: u64) -> u64 {
+    finalise64(z.wrapping_add(GOLDEN))
+}
+
+/// SplitMix64's output finaliser alone (what combiners that add their own increment use).
+pub fn finalise64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)

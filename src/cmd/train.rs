@@ -155,7 +155,6 @@ fn vae(a: VaeArgs) -> Result<()> {
         );
     }
     config.scaling_factor = 1.0;
-    config.block_out_channels = a.widths.clone();
     config
         .validate()
         .map_err(|e| anyhow::anyhow!("--widths {:?}: {e}", a.widths))?;

@@ -6,9 +6,10 @@
 //! step, so only the frames kept are rendered.
 
 use controllers::episode::{EpisodeObserver, TickRecord};
-use controllers::{Decision, Frame, Imager};
+use controllers::{Decision, Imager};
 use nalgebra::Isometry3;
 use sim::BModeImager;
+pub use worldmodel::imager::box_downsample_into;
 
 pub struct FrameRecorder {
     imager: BModeImager,
@@ -76,34 +77,10 @@ impl EpisodeObserver for FrameRecorder {
     }
 }
 
-/// Appends `frame` averaged over `f x f` boxes down to `px x px` (`f` = frame size / `px`, an
-/// integer: averaging whole boxes keeps the speckle statistics honest).
-pub fn box_downsample_into(frame: &Frame, px: usize, out: &mut Vec<u8>) -> Result<(), String> {
-    if px == 0 || frame.width % px != 0 || frame.height % px != 0 {
-        return Err(format!(
-            "image_px = {px}: expected a divisor of the renderer's {}x{} frame",
-            frame.width, frame.height
-        ));
-    }
-    let fx = frame.width / px;
-    let fy = frame.height / px;
-    let area = (fx * fy) as u32;
-    for r in 0..px {
-        for c in 0..px {
-            let mut sum = 0u32;
-            for y in r * fy..(r + 1) * fy {
-                let row = &frame.pixels[y * frame.width + c * fx..y * frame.width + (c + 1) * fx];
-                sum += row.iter().map(|v| u32::from(*v)).sum::<u32>();
-            }
-            out.push(((sum + area / 2) / area) as u8);
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use controllers::Frame;
 
     #[test]
     fn box_average_rounds_and_checks_the_factor() {

@@ -17,6 +17,7 @@
 use std::collections::HashMap;
 
 use controllers::primitives::RelativeMotion;
+use controllers::seed::{finalise64, GOLDEN};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
@@ -111,11 +112,7 @@ impl WmEvalReport {
 }
 
 fn mix(seed: u64, a: u64, b: u64) -> u64 {
-    let mut z =
-        seed ^ a.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ b.wrapping_mul(0xd1b5_4a32_d192_ed03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
+    finalise64(seed ^ a.wrapping_mul(GOLDEN) ^ b.wrapping_mul(0xd1b5_4a32_d192_ed03))
 }
 
 fn inverse(a: &[f64; 6]) -> [f64; 6] {

@@ -307,34 +307,47 @@ impl WorldModelClient {
     }
 }
 
-/// Box-filters (or, for a size that does not divide, nearest-samples) a frame to `px x px`.
+/// Appends `frame` averaged over `f x f` boxes down to `px x px` (`f` = frame size / `px`, an
+/// integer: averaging whole boxes keeps the speckle statistics honest). The dataset generator
+/// and the imagers share it, so the model sees frames made the way its training frames were.
+pub fn box_downsample_into(frame: &Frame, px: usize, out: &mut Vec<u8>) -> Result<(), String> {
+    if px == 0 || frame.width % px != 0 || frame.height % px != 0 {
+        return Err(format!(
+            "image_px = {px}: expected a divisor of the renderer's {}x{} frame",
+            frame.width, frame.height
+        ));
+    }
+    let fx = frame.width / px;
+    let fy = frame.height / px;
+    let area = (fx * fy) as u32;
+    for r in 0..px {
+        for c in 0..px {
+            let mut sum = 0u32;
+            for y in r * fy..(r + 1) * fy {
+                let row = &frame.pixels[y * frame.width + c * fx..y * frame.width + (c + 1) * fx];
+                sum += row.iter().map(|v| u32::from(*v)).sum::<u32>();
+            }
+            out.push(((sum + area / 2) / area) as u8);
+        }
+    }
+    Ok(())
+}
+
+/// A frame at `px x px`: box-averaged when its size divides, else nearest-sampled.
 pub fn resize_frame(frame: &Frame, px: usize) -> Vec<u8> {
     if frame.width == px && frame.height == px {
         return frame.pixels.clone();
     }
-    let mut out = vec![0u8; px * px];
-    if frame.width % px == 0 && frame.height % px == 0 {
-        let (fx, fy) = (frame.width / px, frame.height / px);
-        let n = (fx * fy) as u32;
-        for r in 0..px {
-            for c in 0..px {
-                let mut sum = 0u32;
-                for y in 0..fy {
-                    let row = (r * fy + y) * frame.width;
-                    for x in 0..fx {
-                        sum += u32::from(frame.pixels[row + c * fx + x]);
-                    }
-                }
-                out[r * px + c] = ((sum + n / 2) / n) as u8;
-            }
-        }
-    } else {
-        for r in 0..px {
-            for c in 0..px {
-                let sr = (r * frame.height / px).min(frame.height - 1);
-                let sc = (c * frame.width / px).min(frame.width - 1);
-                out[r * px + c] = frame.pixels[sr * frame.width + sc];
-            }
+    let mut out = Vec::with_capacity(px * px);
+    if box_downsample_into(frame, px, &mut out).is_ok() {
+        return out;
+    }
+    out.clear();
+    for r in 0..px {
+        for c in 0..px {
+            let sr = (r * frame.height / px).min(frame.height - 1);
+            let sc = (c * frame.width / px).min(frame.width - 1);
+            out.push(frame.pixels[sr * frame.width + sc]);
         }
     }
     out
@@ -390,10 +403,9 @@ impl WorldModelImager {
     }
 
     fn frame_seed(&self) -> u64 {
-        let mut z = self.config.seed ^ self.generated.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
+        controllers::seed::finalise64(
+            self.config.seed ^ self.generated.wrapping_mul(controllers::seed::GOLDEN),
+        )
     }
 }
 

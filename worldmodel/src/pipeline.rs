@@ -106,6 +106,19 @@ pub fn image_batches(
     })
 }
 
+/// Every trajectory's frames, for the latent cache (same order as `dataset.trajectories`).
+fn frame_refs(dataset: &Dataset) -> Vec<FramesRef<'_>> {
+    dataset
+        .trajectories
+        .iter()
+        .map(|t| FramesRef {
+            id: &t.meta.id,
+            frames: &t.frames,
+            count: t.len(),
+        })
+        .collect()
+}
+
 /// Trains a VAE of `config` on the dataset's training frames and saves it to `out`.
 pub fn train_vae_on(
     dataset: &Dataset,
@@ -191,15 +204,7 @@ pub fn train_wm_on(
             trainer.model.image_px()
         )));
     }
-    let refs: Vec<FramesRef<'_>> = dataset
-        .trajectories
-        .iter()
-        .map(|t| FramesRef {
-            id: &t.meta.id,
-            frames: &t.frames,
-            count: t.len(),
-        })
-        .collect();
+    let refs = frame_refs(dataset);
     std::fs::create_dir_all(cache_dir)
         .map_err(|e| data_err(format!("latent cache folder {}: {e}", cache_dir.display())))?;
     let cache = LatentCache::load_or_build(cache_dir, &trainer.model, &refs, cache_progress)?;
@@ -258,15 +263,7 @@ pub fn policy_data(
     cache_dir: &Path,
     cache_progress: &mut dyn FnMut(usize, usize),
 ) -> Result<PolicyData, PolicyError> {
-    let refs: Vec<FramesRef<'_>> = dataset
-        .trajectories
-        .iter()
-        .map(|t| FramesRef {
-            id: &t.meta.id,
-            frames: &t.frames,
-            count: t.len(),
-        })
-        .collect();
+    let refs = frame_refs(dataset);
     std::fs::create_dir_all(cache_dir)
         .map_err(|e| policy_err(format!("latent cache folder {}: {e}", cache_dir.display())))?;
     let cache =

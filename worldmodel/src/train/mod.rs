@@ -46,10 +46,7 @@ pub struct Progress {
 
 /// Seed of the stream a run starting at `step` uses (SplitMix64 of both).
 pub(crate) fn run_seed(seed: u64, step: u64) -> u64 {
-    let mut z = seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
+    controllers::seed::finalise64(seed ^ step.wrapping_mul(controllers::seed::GOLDEN))
 }
 
 /// Linear warm-up to `lr` over `warmup` steps, then constant.

@@ -18,6 +18,19 @@ pub trait Kinematics: Send + Sync {
         target: &Isometry3<f64>,
         seed_rad: &[f64; JOINTS],
     ) -> Result<[f64; JOINTS], String>;
+    /// Where a solve toward `target` from `seed_rad` ends when it cannot reach it: joint
+    /// positions within the limits that come as close as the seed's branch allows (a joint
+    /// resting on its limit, a singularity). The safety monitor's retract falls back on this
+    /// when the straight path off the skin is out of reach, so that it can still back away
+    /// instead of freezing in contact. `None` when nothing useful is known; the default reaches
+    /// only what [`Self::solve_probe_ik`] reaches.
+    fn nearest_probe_ik(
+        &self,
+        target: &Isometry3<f64>,
+        seed_rad: &[f64; JOINTS],
+    ) -> Option<[f64; JOINTS]> {
+        self.solve_probe_ik(target, seed_rad).ok()
+    }
     /// `(lower, upper)` per joint, radians.
     fn joint_limits_rad(&self) -> [(f64, f64); JOINTS];
     fn max_joint_speed_rad_s(&self) -> [f64; JOINTS];
@@ -85,6 +98,23 @@ impl Kinematics for ArmKinematics {
             )
             .map(|s| s.q_rad)
             .map_err(|e| e.to_string())
+    }
+
+    fn nearest_probe_ik(
+        &self,
+        target: &Isometry3<f64>,
+        seed_rad: &[f64; JOINTS],
+    ) -> Option<[f64; JOINTS]> {
+        match self.model.ik(
+            target,
+            robot_models::FrameId::Probe,
+            seed_rad,
+            &self.options,
+        ) {
+            Ok(s) => Some(s.q_rad),
+            Err(robot_models::IkError::Unreachable { best_q_rad, .. }) => Some(best_q_rad),
+            Err(_) => None,
+        }
     }
 
     fn joint_limits_rad(&self) -> [(f64, f64); JOINTS] {

@@ -25,6 +25,9 @@ pub enum Rule {
     ArmUnavailable,
     InvalidTarget,
     RetractFailed,
+    /// The straight retract along -z was out of reach (a joint on its limit, a singularity):
+    /// the monitor backs away on the nearest reachable path instead (logged once per retract).
+    RetractOffPath,
     /// The imager stopped delivering frames: the loop is blind and must not keep moving.
     ImageUnavailable,
     /// The controller could not produce a target (IK failure).
@@ -55,6 +58,7 @@ impl Rule {
             Rule::ArmUnavailable => "arm_unavailable",
             Rule::InvalidTarget => "invalid_target",
             Rule::RetractFailed => "retract_failed",
+            Rule::RetractOffPath => "retract_off_path",
             Rule::ImageUnavailable => "image_unavailable",
             Rule::ControlFailure => "control_failure",
             Rule::FtJump => "ft_jump",
@@ -115,6 +119,8 @@ pub enum MonitorMode {
         from: Isometry3<f64>,
         since_s: f64,
         q_last: [f64; JOINTS],
+        /// The straight path was left for the nearest reachable one.
+        off_path: bool,
     },
     Stopped,
 }
@@ -440,6 +446,7 @@ impl SafetyMonitor {
             from,
             since_s: now,
             q_last,
+            off_path: false,
         };
         self.retract_step(kinematics, now)
     }
@@ -564,6 +571,7 @@ impl SafetyMonitor {
             from,
             since_s: now,
             q_last,
+            off_path: false,
         };
         self.retract_step(kinematics, now)
     }
@@ -595,6 +603,7 @@ impl SafetyMonitor {
             from,
             since_s,
             q_last,
+            off_path,
         } = self.mode.clone()
         else {
             return Gate::Hold;
@@ -619,30 +628,98 @@ impl SafetyMonitor {
             return Gate::Stop(StopKind::Slow);
         }
         let target_pose = from * Translation3::new(0.0, 0.0, -travelled);
-        match kinematics.solve_probe_ik(&target_pose, &q_last) {
-            Ok(q) => {
-                self.mode = MonitorMode::Retracting {
-                    cause,
-                    from,
-                    since_s,
-                    q_last: q,
-                };
-                self.last_sent = Some(q);
-                Gate::Retract(q)
-            }
-            Err(_) => {
-                self.event(
-                    now,
-                    Rule::RetractFailed,
-                    travelled,
-                    self.limits.retract_distance_m,
-                    SafetyAction::Stop,
-                    now,
-                );
-                self.mode = MonitorMode::Stopped;
-                Gate::Stop(StopKind::Emergency)
+        let (q, now_off_path) = match kinematics.solve_probe_ik(&target_pose, &q_last) {
+            Ok(q) => (q, off_path),
+            Err(_) => match self.off_path_retreat(kinematics, &from, &target_pose, &q_last) {
+                Some(q) => (q, true),
+                None => {
+                    self.event(
+                        now,
+                        Rule::RetractFailed,
+                        travelled,
+                        self.limits.retract_distance_m,
+                        SafetyAction::Stop,
+                        now,
+                    );
+                    self.mode = MonitorMode::Stopped;
+                    return Gate::Stop(StopKind::Emergency);
+                }
+            },
+        };
+        if now_off_path && !off_path {
+            self.event(
+                now,
+                Rule::RetractOffPath,
+                travelled,
+                self.limits.retract_distance_m,
+                SafetyAction::Retract,
+                now,
+            );
+        }
+        self.mode = MonitorMode::Retracting {
+            cause,
+            from,
+            since_s,
+            q_last: q,
+            off_path: now_off_path,
+        };
+        self.last_sent = Some(q);
+        Gate::Retract(q)
+    }
+
+    /// The next target of a retract whose straight path is out of reach: the nearest reachable
+    /// joint set toward the path's next point, cut to what the joint and TCP speed limits allow
+    /// in one period, accepted only if it moves the probe further back along the retract axis
+    /// (never toward the skin). `None` when no such step exists: the caller stops in place.
+    ///
+    /// Why not stop at once: an emergency stop holds the probe where it is, and a patient who
+    /// keeps breathing or moving then presses into a rigid probe (measured on the twin: 15-40 N
+    /// after a retract at a wrist limit failed).
+    fn off_path_retreat(
+        &self,
+        kinematics: &dyn Kinematics,
+        from: &Isometry3<f64>,
+        target: &Isometry3<f64>,
+        q_last: &[f64; JOINTS],
+    ) -> Option<[f64; JOINTS]> {
+        let nearest = kinematics.nearest_probe_ik(target, q_last)?;
+        if nearest.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        let period = if self.period_s > 0.0 {
+            self.period_s
+        } else {
+            1e-3
+        };
+        // The largest fraction of the step that every joint speed allows.
+        let speeds = kinematics.max_joint_speed_rad_s();
+        let mut scale: f64 = 1.0;
+        for j in 0..JOINTS {
+            let dq = (nearest[j] - q_last[j]).abs();
+            let allowed = speeds[j] * period;
+            if dq > allowed {
+                scale = scale.min(allowed / dq);
             }
         }
+        let limits = kinematics.joint_limits_rad();
+        let q: [f64; JOINTS] = std::array::from_fn(|j| {
+            (q_last[j] + (nearest[j] - q_last[j]) * scale).clamp(limits[j].0, limits[j].1)
+        });
+        let before = kinematics.probe_pose(q_last);
+        let after = kinematics.probe_pose(&q);
+        let back_before = (from.inverse() * before).translation.z;
+        let back_after = (from.inverse() * after).translation.z;
+        // At least a micrometre further off the skin, or it is not a retreat.
+        if back_after.is_nan() || back_after >= back_before - 1e-6 {
+            return None;
+        }
+        let step = before.inverse() * after;
+        if step.translation.vector.norm() / period > self.limits.max_tcp_speed_m_s
+            || step.rotation.angle() / period > self.limits.max_tcp_angular_speed_rad_s
+        {
+            return None;
+        }
+        Some(q)
     }
 }
 

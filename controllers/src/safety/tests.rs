@@ -688,3 +688,149 @@ proptest! {
         }
     }
 }
+
+/// The Cartesian arm with one joint fenced in: IK toward a point past the fence fails, and the
+/// nearest reachable joint set is the exact one with that joint clamped (a wrist on its limit).
+struct FencedKinematics {
+    joint: usize,
+    range: (f64, f64),
+}
+
+impl Kinematics for FencedKinematics {
+    fn probe_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+        CartesianKinematics.probe_pose(q)
+    }
+    fn sensor_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+        CartesianKinematics.sensor_pose(q)
+    }
+    fn solve_probe_ik(
+        &self,
+        t: &nalgebra::Isometry3<f64>,
+        seed: &[f64; 6],
+    ) -> Result<[f64; 6], String> {
+        let q = CartesianKinematics.solve_probe_ik(t, seed)?;
+        let v = q[self.joint];
+        if v < self.range.0 || v > self.range.1 {
+            return Err(format!("joint {} at {v} is past its limit", self.joint));
+        }
+        Ok(q)
+    }
+    fn nearest_probe_ik(&self, t: &nalgebra::Isometry3<f64>, seed: &[f64; 6]) -> Option<[f64; 6]> {
+        let mut q = CartesianKinematics.solve_probe_ik(t, seed).ok()?;
+        // A rotation vector near pi has two spellings: keep the seed's (a real solver starts
+        // there and moves continuously).
+        if (CartesianKinematics.probe_pose(seed).rotation.inverse() * t.rotation).angle() < 1e-12 {
+            q[3..].copy_from_slice(&seed[3..]);
+        }
+        q[self.joint] = q[self.joint].clamp(self.range.0, self.range.1);
+        Some(q)
+    }
+    fn joint_limits_rad(&self) -> [(f64, f64); 6] {
+        let mut l = CartesianKinematics.joint_limits_rad();
+        l[self.joint] = self.range;
+        l
+    }
+    fn max_joint_speed_rad_s(&self) -> [f64; 6] {
+        CartesianKinematics.max_joint_speed_rad_s()
+    }
+    fn tool(&self) -> crate::kinematics::ToolParameters {
+        CartesianKinematics.tool()
+    }
+}
+
+/// The probe pointing down, tilted 0.5 rad about base y: its retract axis leans along base x.
+fn tilted_q() -> [f64; 6] {
+    let r = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.5)
+        * nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let a = r.scaled_axis();
+    [0.4, 0.0, 0.15, a.x, a.y, a.z]
+}
+
+/// Runs a force-hard retract to its end on `kin`; returns every gate after the breach and the
+/// probe's distance back along the breach pose's -z after each retract target.
+fn retract_on(kin: &dyn Kinematics, q: [f64; 6]) -> (SafetyMonitor, Vec<Gate>, Vec<f64>) {
+    let mut m = SafetyMonitor::new(SafetyLimits::default());
+    let from = kin.probe_pose(&q);
+    let mut gates = Vec::new();
+    let mut back = Vec::new();
+    let mut t = 1.0;
+    while t < 5.0 {
+        let st = state_at(q, t);
+        let inputs = SafetyInputs {
+            now_s: t,
+            arm: Ok(&st),
+            ft: Ok(&sample(t)),
+            contact: pressing(15.0),
+            period_s: DT,
+        };
+        let g = m.gate(kin, &inputs, Some(&q));
+        if let Gate::Retract(qr) = &g {
+            back.push(-(from.inverse() * kin.probe_pose(qr)).translation.z);
+        }
+        let done = matches!(g, Gate::Stop(_) | Gate::Hold);
+        gates.push(g);
+        if done {
+            break;
+        }
+        t += DT;
+    }
+    (m, gates, back)
+}
+
+#[test]
+fn a_retract_whose_straight_path_is_out_of_reach_backs_away_on_the_nearest_one() {
+    let q = tilted_q();
+    // Joint x cannot grow: the straight retract (which leans toward +x) is out of reach at once.
+    let kin = FencedKinematics {
+        joint: 0,
+        range: (-4.0, q[0]),
+    };
+    assert!(kin
+        .solve_probe_ik(
+            &(kin.probe_pose(&q) * nalgebra::Translation3::new(0.0, 0.0, -0.001)),
+            &q
+        )
+        .is_err());
+    let (m, gates, back) = retract_on(&kin, q);
+    assert_eq!(
+        gates.last(),
+        Some(&Gate::Stop(StopKind::Slow)),
+        "{:?}",
+        m.events()
+    );
+    let rules: Vec<Rule> = m.events().iter().map(|e| e.rule).collect();
+    assert_eq!(
+        rules.iter().filter(|r| **r == Rule::RetractOffPath).count(),
+        1,
+        "{rules:?}"
+    );
+    assert!(!rules.contains(&Rule::RetractFailed), "{rules:?}");
+    // Every target is further off the skin than the one before, and the probe ends well back.
+    for w in back.windows(2) {
+        assert!(w[1] > w[0], "retreat went back toward the skin: {w:?}");
+    }
+    let end = *back.last().expect("retract targets");
+    let lim = SafetyLimits::default();
+    assert!(end > 0.5 * lim.retract_distance_m, "only {end} m back");
+    // Nothing sent crosses the fence.
+    for g in &gates {
+        if let Gate::Retract(qr) = g {
+            assert!(qr[0] <= q[0] + 1e-12);
+        }
+    }
+}
+
+#[test]
+fn a_retract_with_no_way_back_stops_in_place() {
+    let q = q0();
+    // Straight down, z fenced 5 mm above: after 5 mm no joint set backs the probe further away.
+    let kin = FencedKinematics {
+        joint: 2,
+        range: (-4.0, q[2] + 0.005),
+    };
+    let (m, gates, back) = retract_on(&kin, q);
+    assert_eq!(gates.last(), Some(&Gate::Stop(StopKind::Emergency)));
+    assert_eq!(last_rule(&m), Rule::RetractFailed);
+    let end = *back.last().expect("retract targets");
+    assert!((end - 0.005).abs() < 3e-4, "stopped {end} m back");
+}

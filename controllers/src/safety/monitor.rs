@@ -108,6 +108,16 @@ impl std::fmt::Display for SafetyEvent {
     }
 }
 
+/// The share of each joint's top speed a retract may ask for. A straight Cartesian retract near a
+/// singularity asks for fast, accelerating joint motions; the servos then lag by different amounts
+/// per joint and the probe leaves the line. Measured on the twin: a retract at 50 mm/s into the
+/// RM65-B's elbow singularity asked for 60 % of joint 3's top speed and the probe swung 3 mm
+/// *into* the skin (26 N measured, 42.8 N true). The retract slows down instead of asking more.
+pub const RETRACT_JOINT_SPEED_SHARE: f64 = 0.25;
+/// A retract that has not covered its distance after this many times its nominal duration (it
+/// stalled at a singularity) ends with the same slow stop as a completed one.
+pub const RETRACT_TIME_FACTOR: f64 = 4.0;
+
 /// Where the monitor is in its life: armed, retracting (it owns the arm), or stopped (latched
 /// until the next trial; nothing moves any more).
 #[derive(Clone, Debug, PartialEq)]
@@ -121,6 +131,9 @@ pub enum MonitorMode {
         q_last: [f64; JOINTS],
         /// The straight path was left for the nearest reachable one.
         off_path: bool,
+        /// How far along the retract path (back along the breach pose's -z) the last target
+        /// aimed, metres.
+        travelled_m: f64,
     },
     Stopped,
 }
@@ -447,6 +460,7 @@ impl SafetyMonitor {
             since_s: now,
             q_last,
             off_path: false,
+            travelled_m: 0.0,
         };
         self.retract_step(kinematics, now)
     }
@@ -572,6 +586,7 @@ impl SafetyMonitor {
             since_s: now,
             q_last,
             off_path: false,
+            travelled_m: 0.0,
         };
         self.retract_step(kinematics, now)
     }
@@ -595,8 +610,9 @@ impl SafetyMonitor {
     }
 
     /// Moves the probe straight back along its own -z from where the breach found it, at the
-    /// retract speed, then stops. The path depends only on the breach pose and time, so a noisy
-    /// or faulty sensor cannot steer it.
+    /// retract speed (slower where the arm cannot follow, see [`RETRACT_JOINT_SPEED_SHARE`]),
+    /// then stops. The path depends only on the breach pose and the kinematics, so a noisy or
+    /// faulty sensor cannot steer it.
     fn retract_step(&mut self, kinematics: &dyn Kinematics, now: f64) -> Gate {
         let MonitorMode::Retracting {
             cause,
@@ -604,22 +620,23 @@ impl SafetyMonitor {
             since_s,
             q_last,
             off_path,
+            travelled_m,
         } = self.mode.clone()
         else {
             return Gate::Hold;
         };
-        // One period ahead: the first target already moves away (a target at the origin would
-        // make a servo that is retreating stop first).
-        let travelled = ((now - since_s + self.period_s) * self.limits.retract_speed_m_s)
-            .min(self.limits.retract_distance_m);
-        if travelled >= self.limits.retract_distance_m {
-            // The retract completed: the stop that ends it is booked on the rule that started it.
+        let distance = self.limits.retract_distance_m;
+        let nominal_s = distance / self.limits.retract_speed_m_s.max(1e-6);
+        let remaining = distance - travelled_m;
+        if remaining <= 1e-9 || now - since_s > RETRACT_TIME_FACTOR * nominal_s {
+            // The retract completed (or stalled past its time): the stop that ends it is booked
+            // on the rule that started it.
             if cause != Rule::LiftOff {
                 self.event(
                     now,
                     cause,
-                    travelled,
-                    self.limits.retract_distance_m,
+                    travelled_m,
+                    distance,
                     SafetyAction::Stop,
                     since_s,
                 );
@@ -627,31 +644,40 @@ impl SafetyMonitor {
             self.mode = MonitorMode::Stopped;
             return Gate::Stop(StopKind::Slow);
         }
-        let target_pose = from * Translation3::new(0.0, 0.0, -travelled);
-        let (q, now_off_path) = match kinematics.solve_probe_ik(&target_pose, &q_last) {
-            Ok(q) => (q, off_path),
-            Err(_) => match self.off_path_retreat(kinematics, &from, &target_pose, &q_last) {
-                Some(q) => (q, true),
-                None => {
-                    self.event(
-                        now,
-                        Rule::RetractFailed,
-                        travelled,
-                        self.limits.retract_distance_m,
-                        SafetyAction::Stop,
-                        now,
-                    );
-                    self.mode = MonitorMode::Stopped;
-                    return Gate::Stop(StopKind::Emergency);
+        let period = self.period();
+        // One period's travel per tick, so the first target already moves away (a target at
+        // the origin would make a servo that is retreating stop first).
+        let step = (self.limits.retract_speed_m_s * period).min(remaining);
+        let straight = self.straight_retract(kinematics, &from, travelled_m, step, &q_last);
+        let (q, travelled_m, now_off_path) = match straight {
+            Some((q, ds)) => (q, travelled_m + ds, off_path),
+            None => {
+                let target = from * Translation3::new(0.0, 0.0, -(travelled_m + step));
+                match self.off_path_retreat(kinematics, &from, &target, &q_last) {
+                    // The path parameter moves on: the nearest reachable point keeps chasing
+                    // the line, each one further off the skin than the last.
+                    Some(q) => (q, travelled_m + step, true),
+                    None => {
+                        self.event(
+                            now,
+                            Rule::RetractFailed,
+                            travelled_m,
+                            distance,
+                            SafetyAction::Stop,
+                            now,
+                        );
+                        self.mode = MonitorMode::Stopped;
+                        return Gate::Stop(StopKind::Emergency);
+                    }
                 }
-            },
+            }
         };
         if now_off_path && !off_path {
             self.event(
                 now,
                 Rule::RetractOffPath,
-                travelled,
-                self.limits.retract_distance_m,
+                travelled_m,
+                distance,
                 SafetyAction::Retract,
                 now,
             );
@@ -662,14 +688,68 @@ impl SafetyMonitor {
             since_s,
             q_last: q,
             off_path: now_off_path,
+            travelled_m,
         };
         self.last_sent = Some(q);
         Gate::Retract(q)
     }
 
+    /// The command period (a retract's unit of time), with a floor for a first tick that has
+    /// not seen one.
+    fn period(&self) -> f64 {
+        if self.period_s > 0.0 {
+            self.period_s
+        } else {
+            1e-3
+        }
+    }
+
+    /// The largest share of its top speed any joint needs to go from `a` to `b` in one period.
+    fn joint_speed_share(
+        &self,
+        kinematics: &dyn Kinematics,
+        a: &[f64; JOINTS],
+        b: &[f64; JOINTS],
+    ) -> f64 {
+        let speeds = kinematics.max_joint_speed_rad_s();
+        let period = self.period();
+        (0..JOINTS)
+            .map(|j| (b[j] - a[j]).abs() / (speeds[j].max(1e-9) * period))
+            .fold(0.0, f64::max)
+    }
+
+    /// The next point of the straight retract, `step` further than `travelled` or less where
+    /// the joints would need more than [`RETRACT_JOINT_SPEED_SHARE`] of their top speed (near
+    /// a singularity): the joint set and the distance gained. `None` when the path is out of
+    /// reach or stalls there.
+    fn straight_retract(
+        &self,
+        kinematics: &dyn Kinematics,
+        from: &Isometry3<f64>,
+        travelled: f64,
+        step: f64,
+        q_last: &[f64; JOINTS],
+    ) -> Option<([f64; JOINTS], f64)> {
+        let mut ds = step;
+        for _ in 0..6 {
+            let target = from * Translation3::new(0.0, 0.0, -(travelled + ds));
+            let q = kinematics.solve_probe_ik(&target, q_last).ok()?;
+            let share = self.joint_speed_share(kinematics, q_last, &q);
+            if share <= RETRACT_JOINT_SPEED_SHARE {
+                return Some((q, ds));
+            }
+            // Joint rates scale with the step: aim a little inside the share.
+            ds *= 0.9 * RETRACT_JOINT_SPEED_SHARE / share;
+            if ds < 1e-3 * step {
+                return None;
+            }
+        }
+        None
+    }
+
     /// The next target of a retract whose straight path is out of reach: the nearest reachable
-    /// joint set toward the path's next point, cut to what the joint and TCP speed limits allow
-    /// in one period, accepted only if it moves the probe further back along the retract axis
+    /// joint set toward the path's next point, cut to [`RETRACT_JOINT_SPEED_SHARE`] of the joint
+    /// speeds and within the TCP speed limits, accepted only if it moves the probe further back along the retract axis
     /// (never toward the skin). `None` when no such step exists: the caller stops in place.
     ///
     /// Why not stop at once: an emergency stop holds the probe where it is, and a patient who
@@ -686,21 +766,14 @@ impl SafetyMonitor {
         if nearest.iter().any(|v| !v.is_finite()) {
             return None;
         }
-        let period = if self.period_s > 0.0 {
-            self.period_s
+        let period = self.period();
+        // The largest fraction of the step that keeps every joint within its share.
+        let share = self.joint_speed_share(kinematics, q_last, &nearest);
+        let scale = if share > RETRACT_JOINT_SPEED_SHARE {
+            RETRACT_JOINT_SPEED_SHARE / share
         } else {
-            1e-3
+            1.0
         };
-        // The largest fraction of the step that every joint speed allows.
-        let speeds = kinematics.max_joint_speed_rad_s();
-        let mut scale: f64 = 1.0;
-        for j in 0..JOINTS {
-            let dq = (nearest[j] - q_last[j]).abs();
-            let allowed = speeds[j] * period;
-            if dq > allowed {
-                scale = scale.min(allowed / dq);
-            }
-        }
         let limits = kinematics.joint_limits_rad();
         let q: [f64; JOINTS] = std::array::from_fn(|j| {
             (q_last[j] + (nearest[j] - q_last[j]) * scale).clamp(limits[j].0, limits[j].1)

@@ -755,7 +755,8 @@ fn retract_on(kin: &dyn Kinematics, q: [f64; 6]) -> (SafetyMonitor, Vec<Gate>, V
     let mut back = Vec::new();
     let mut t = 1.0;
     while t < 5.0 {
-        let st = state_at(q, t);
+        let mut st = state_at(q, t);
+        st.tcp_pose = kin.probe_pose(&q);
         let inputs = SafetyInputs {
             now_s: t,
             arm: Ok(&st),
@@ -833,4 +834,144 @@ fn a_retract_with_no_way_back_stops_in_place() {
     assert_eq!(last_rule(&m), Rule::RetractFailed);
     let end = *back.last().expect("retract targets");
     assert!((end - 0.005).abs() < 3e-4, "stopped {end} m back");
+}
+
+/// The Cartesian arm with its z joint geared: the TCP moves 1/`ratio` of the joint's travel, so
+/// a straight retract asks `ratio` times the joint rate (a stand-in for an arm near a
+/// singularity, where small Cartesian steps need large joint steps).
+struct GearedKinematics {
+    ratio: f64,
+}
+
+impl GearedKinematics {
+    fn cartesian(&self, q: &[f64; 6]) -> [f64; 6] {
+        let mut c = *q;
+        c[2] /= self.ratio;
+        c
+    }
+}
+
+impl Kinematics for GearedKinematics {
+    fn probe_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+        CartesianKinematics.probe_pose(&self.cartesian(q))
+    }
+    fn sensor_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+        CartesianKinematics.sensor_pose(&self.cartesian(q))
+    }
+    fn solve_probe_ik(
+        &self,
+        t: &nalgebra::Isometry3<f64>,
+        seed: &[f64; 6],
+    ) -> Result<[f64; 6], String> {
+        let mut q = CartesianKinematics.solve_probe_ik(t, seed)?;
+        q[2] *= self.ratio;
+        Ok(q)
+    }
+    fn joint_limits_rad(&self) -> [(f64, f64); 6] {
+        [(-40.0, 40.0); 6]
+    }
+    fn max_joint_speed_rad_s(&self) -> [f64; 6] {
+        CartesianKinematics.max_joint_speed_rad_s()
+    }
+    fn tool(&self) -> crate::kinematics::ToolParameters {
+        CartesianKinematics.tool()
+    }
+}
+
+#[test]
+fn a_retract_slows_down_where_the_joints_cannot_follow_the_straight_path() {
+    let kin = GearedKinematics { ratio: 10.0 };
+    let mut q = q0();
+    q[2] *= kin.ratio;
+    let (m, gates, back) = retract_on(&kin, q);
+    assert_eq!(
+        gates.last(),
+        Some(&Gate::Stop(StopKind::Slow)),
+        "{:?}",
+        m.events()
+    );
+    let lim = SafetyLimits::default();
+    let speeds = kin.max_joint_speed_rad_s();
+    let mut prev = q;
+    for g in &gates {
+        if let Gate::Retract(qr) = g {
+            for j in 0..6 {
+                let share = (qr[j] - prev[j]).abs() / (speeds[j] * DT);
+                assert!(
+                    share <= RETRACT_JOINT_SPEED_SHARE + 1e-9,
+                    "joint {j} asked for {share:.2} of its top speed"
+                );
+            }
+            prev = *qr;
+        }
+    }
+    // Straight and complete, only slower than nominal.
+    let end = *back.last().expect("retract targets");
+    assert!(
+        (end - lim.retract_distance_m).abs() < 1e-6,
+        "{end} after {} targets: {:?}",
+        back.len(),
+        m.events()
+    );
+    let nominal_ticks = (lim.retract_distance_m / (lim.retract_speed_m_s * DT)).ceil() as usize;
+    assert!(
+        back.len() > nominal_ticks,
+        "{} <= {nominal_ticks}",
+        back.len()
+    );
+    let from = kin.probe_pose(&q);
+    for g in &gates {
+        if let Gate::Retract(qr) = g {
+            let rel = from.inverse() * kin.probe_pose(qr);
+            assert!(rel.translation.x.abs() < 1e-9 && rel.translation.y.abs() < 1e-9);
+        }
+    }
+    assert!(!m.events().iter().any(|e| e.rule == Rule::RetractOffPath));
+}
+
+/// The RM65-B where a learned policy drove it in the twin (`carotid_learned`, trial 14): a joint
+/// at its limit margin and the elbow nearly straight, so the straight retract runs into the
+/// elbow singularity. Asked for at full speed, that retract needed ~60 % of joint 3's top speed
+/// and the servos lagged the probe 3 mm into the skin; here every target stays within the
+/// joint-speed share, never moves toward the skin and ends in a stop.
+#[test]
+fn a_retract_into_the_rm65_elbow_singularity_stays_within_the_joint_speed_share() {
+    let model = std::sync::Arc::new(robot_models::KinematicModel::rm65b().expect("RM65-B model"));
+    let kin = crate::kinematics::ArmKinematics::new(model);
+    let q = [
+        0.382083265786252,
+        -1.4346648241030628,
+        -0.2143133403122464,
+        2.6030994238658103,
+        2.1844266211231576,
+        -0.9529347449891739,
+    ];
+    let (m, gates, back) = retract_on(&kin, q);
+    assert!(matches!(gates.last(), Some(Gate::Stop(_))), "{gates:?}");
+    let speeds = kin.max_joint_speed_rad_s();
+    let mut prev = q;
+    let mut slowed = false;
+    for g in &gates {
+        if let Gate::Retract(qr) = g {
+            let share = (0..6)
+                .map(|j| (qr[j] - prev[j]).abs() / (speeds[j] * DT))
+                .fold(0.0, f64::max);
+            assert!(
+                share <= RETRACT_JOINT_SPEED_SHARE + 1e-9,
+                "share {share:.3}"
+            );
+            slowed |= share > 0.8 * RETRACT_JOINT_SPEED_SHARE;
+            prev = *qr;
+        }
+    }
+    assert!(
+        slowed,
+        "the retract never came near the share: the test lost its singularity"
+    );
+    for w in back.windows(2) {
+        assert!(w[1] >= w[0] - 1e-9, "toward the skin: {w:?}");
+    }
+    assert!(back.last().copied().unwrap_or(0.0) > 0.002, "{back:?}");
+    let rules: Vec<Rule> = m.events().iter().map(|e| e.rule).collect();
+    assert_eq!(rules[0], Rule::ForceHard, "{rules:?}");
 }

@@ -132,8 +132,13 @@ fn dataset_to_models_to_a_closed_loop_trial() {
     .expect("resume");
     assert_eq!(resumed.training.step, 5);
 
-    // Evaluation: every group and horizon present, metrics in range.
+    // Evaluation: every group and horizon present, metrics in range (LPIPS from a weights file
+    // in the lpips package's layout; untrained weights, so only the plumbing is under test).
     let wm = WorldModel::load(&wm_path, Device::Cpu).unwrap();
+    let lpips_path = dir.path().join("lpips_alex.safetensors");
+    worldmodel::lpips::Lpips::untrained(Device::Cpu)
+        .save(&lpips_path)
+        .unwrap();
     let report = evaluate_wm(
         &wm,
         &data,
@@ -141,6 +146,7 @@ fn dataset_to_models_to_a_closed_loop_trial() {
             horizons_s: vec![0.4, 2.0],
             windows: 2,
             split: worldmodel::data::Split::Train,
+            lpips_weights: Some(lpips_path),
             ..WmEvalConfig::default()
         },
         &mut |_, _| {},
@@ -156,9 +162,11 @@ fn dataset_to_models_to_a_closed_loop_trial() {
         ] {
             assert!((-1.0..=1.0).contains(&q.ssim), "{}", report.table());
             assert!(q.psnr_db.is_finite() && q.psnr_db > 0.0);
+            assert!(q.lpips.is_some_and(f64::is_finite), "{}", report.table());
         }
     }
     assert!(report.table().contains("carotid"));
+    assert!(report.table().contains("LPIPS"));
 
     // Policy: stage 1 on the carotid scans, then stage 2 in the world model.
     let pdata = policy_data(

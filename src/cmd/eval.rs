@@ -74,6 +74,10 @@ pub struct EvalWmArgs {
     pub train_split: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// LPIPS (AlexNet) weights as safetensors in the `lpips` package's layout (see
+    /// `worldmodel::lpips`); adds LPIPS to the report.
+    #[arg(long)]
+    pub lpips: Option<PathBuf>,
     /// Write the report as JSON here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -115,6 +119,7 @@ fn wm(a: EvalWmArgs) -> Result<()> {
         } else {
             Split::Test
         },
+        lpips_weights: a.lpips.clone(),
     };
     let total = 3 * config.horizons_s.len() as u64;
     let pb = bar(total, 0, "eval wm");

@@ -10,7 +10,8 @@
 //!   compare with the frame at `t`. The control rolls with zero actions both ways. The table's
 //!   "recovery minus zero-action" is the paper's measure of action awareness.
 //!
-//! LPIPS needs its network weights; without them only SSIM and PSNR are reported.
+//! LPIPS (AlexNet, [`crate::lpips`]) is reported when its network weights are given
+//! ([`WmEvalConfig::lpips_weights`]); without them only SSIM and PSNR.
 //! Every sample draws its noise from a seed derived from the evaluation seed and the window,
 //! so a report is reproducible.
 
@@ -23,6 +24,7 @@ use tch::Tensor;
 
 use crate::data::{Dataset, Group, Split, WindowSampler};
 use crate::diffusion::Sampler;
+use crate::lpips::Lpips;
 use crate::metrics::{psnr, ssim, to_unit};
 use crate::world_model::{WorldModel, WorldModelError};
 
@@ -35,6 +37,9 @@ pub struct WmEvalConfig {
     pub sampler: Sampler,
     pub seed: u64,
     pub split: Split,
+    /// LPIPS network weights (see [`crate::lpips`]); `None` leaves LPIPS out.
+    #[serde(default)]
+    pub lpips_weights: Option<std::path::PathBuf>,
 }
 
 impl Default for WmEvalConfig {
@@ -45,6 +50,7 @@ impl Default for WmEvalConfig {
             sampler: Sampler::default(),
             seed: 0,
             split: Split::Test,
+            lpips_weights: None,
         }
     }
 }
@@ -54,6 +60,9 @@ impl Default for WmEvalConfig {
 pub struct Quality {
     pub ssim: f64,
     pub psnr_db: f64,
+    /// Mean LPIPS (lower is closer), when its weights were given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lpips: Option<f64>,
 }
 
 /// One group at one time offset.
@@ -107,6 +116,23 @@ impl WmEvalReport {
                 r.recovery_gain_ssim(),
             ));
         }
+        if self.rows.iter().any(|r| r.prediction.lpips.is_some()) {
+            s.push_str("\nLPIPS (lower is closer)\n");
+            s.push_str("Group   | Horizon | Pred   | Zero-a | Recov  | Zero-a recov\n");
+            s.push_str("--------+---------+--------+--------+--------+-------------\n");
+            let f = |q: &Quality| q.lpips.map_or("-".to_string(), |v| format!("{v:.4}"));
+            for r in &self.rows {
+                s.push_str(&format!(
+                    "{:<7} | {:>5.1} s | {:>6} | {:>6} | {:>6} | {:>12}\n",
+                    r.group.name(),
+                    r.horizon_s,
+                    f(&r.prediction),
+                    f(&r.prediction_zero_action),
+                    f(&r.recovery),
+                    f(&r.recovery_zero_action),
+                ));
+            }
+        }
         s
     }
 }
@@ -120,21 +146,30 @@ fn inverse(a: &[f64; 6]) -> [f64; 6] {
     RelativeMotion::between(&nalgebra::Isometry3::identity(), &inv).0
 }
 
-struct Accum {
+struct Accum<'a> {
     ssim: f64,
     psnr: f64,
+    lpips: f64,
     n: usize,
+    net: Option<&'a Lpips>,
 }
 
-impl Accum {
-    fn new() -> Self {
+impl<'a> Accum<'a> {
+    fn new(net: Option<&'a Lpips>) -> Self {
         Accum {
             ssim: 0.0,
             psnr: 0.0,
+            lpips: 0.0,
             n: 0,
+            net,
         }
     }
     fn add(&mut self, a: &[u8], b: &[u8], px: usize) -> Result<(), WorldModelError> {
+        if let Some(net) = self.net {
+            self.lpips += net
+                .distance(a, b, px)
+                .map_err(|e| WorldModelError::Input(e.to_string()))?;
+        }
         let (a, b) = (to_unit(a), to_unit(b));
         self.ssim += ssim(&a, &b, px, px).map_err(|e| WorldModelError::Input(e.to_string()))?;
         // Identical frames give an infinite PSNR; cap at 100 dB so means stay finite.
@@ -149,6 +184,7 @@ impl Accum {
         Quality {
             ssim: self.ssim / n,
             psnr_db: self.psnr / n,
+            lpips: self.net.map(|_| self.lpips / n),
         }
     }
 }
@@ -168,6 +204,13 @@ pub fn evaluate_wm(
             dataset.image_px()
         )));
     }
+    let lpips = match &config.lpips_weights {
+        Some(path) => Some(
+            Lpips::load(path, tch::Device::Cpu)
+                .map_err(|e| WorldModelError::Input(e.to_string()))?,
+        ),
+        None => None,
+    };
     let c = model.context_frames();
     let mut latents: HashMap<usize, Tensor> = HashMap::new();
     let mut rows = Vec::new();
@@ -226,8 +269,12 @@ pub fn evaluate_wm(
                 model.decode_frames(&rec),
                 model.decode_frames(&rec_zero),
             );
-            let (mut p, mut pz, mut r, mut rz) =
-                (Accum::new(), Accum::new(), Accum::new(), Accum::new());
+            let (mut p, mut pz, mut r, mut rz) = (
+                Accum::new(lpips.as_ref()),
+                Accum::new(lpips.as_ref()),
+                Accum::new(lpips.as_ref()),
+                Accum::new(lpips.as_ref()),
+            );
             for (i, w) in picked.iter().enumerate() {
                 let t = &dataset.trajectories[w.trajectory];
                 let target = t.frame(w.target);

@@ -7,6 +7,7 @@ pub mod diffusion;
 pub mod embed;
 pub mod eval_wm;
 pub mod imager;
+pub mod lpips;
 pub mod metrics;
 pub mod pipeline;
 pub mod train;

@@ -12,7 +12,7 @@
 //! - `world` (the arm's `base` frame, z up): `arm/<link>` the URDF's visual primitives (static)
 //!   moved by the link's transform (30 Hz, a row only when the link moved); `probe`, the TCP
 //!   (axes, lens footprint) with `probe/image_plane`, a quad in the probe's x-z plane textured
-//!   with the current B-mode image (1 Hz); `contact`, the contact point and the force the probe
+//!   with the current B-mode image (at most `texture_hz`, 1 Hz); `contact`, the contact point and the force the probe
 //!   applies to the tissue as an arrow whose tip is the contact point (1 N =
 //!   [`FORCE_ARROW_M_PER_N`], 30 Hz, empty without contact); `goal`, the active goal's probe
 //!   pose with its image-plane outline (twin, 10 Hz); `phantom` (placed in `base`) with
@@ -131,12 +131,12 @@ impl Default for RecordRates {
             links_hz: 30.0,
             scalars_hz: 125.0,
             image_every: 1,
-            twin_image_hz: 1.0,
+            twin_image_hz: 0.5,
             twin_image_px: 128,
             texture_hz: 1.0,
             texture_px: 64,
             truth_hz: 10.0,
-            block_s: 5.0,
+            block_s: 15.0,
         }
     }
 }
@@ -186,8 +186,8 @@ impl RecordRates {
         if !(8..=2048).contains(&self.texture_px) {
             bail!("record texture_px = {}: expected 8..=2048", self.texture_px);
         }
-        if !(self.block_s.is_finite() && self.block_s > 0.0 && self.block_s <= 10.0) {
-            bail!("record block_s = {}: expected 0 < s <= 10", self.block_s);
+        if !(self.block_s.is_finite() && self.block_s > 0.0 && self.block_s <= 60.0) {
+            bail!("record block_s = {}: expected 0 < s <= 60", self.block_s);
         }
         Ok(())
     }
@@ -1248,8 +1248,11 @@ impl TrialRecorder {
             let group = st.group;
             let mut verts: Vec<[f32; 3]> = Vec::new();
             let mut tris: Vec<[u32; 3]> = Vec::new();
+            // Long chains of overlapping pieces (vessels, trachea, spine) are drawn without
+            // their rounded caps, which the neighbours hide: a third of the vertices.
+            let cap_rings = if st.pieces.len() > CHAIN_PIECES { 0 } else { 2 };
             for piece in &st.pieces {
-                capsule_mesh(piece, &mut verts, &mut tris);
+                capsule_mesh(piece, cap_rings, &mut verts, &mut tris);
             }
             if tris.is_empty() {
                 continue;
@@ -1627,18 +1630,22 @@ fn structure_style(kind: StructureKind) -> Option<(String, rerun::Rgba32)> {
     })
 }
 
+/// Structures of more pieces than this are drawn as chains (see [`capsule_mesh`]).
+const CHAIN_PIECES: usize = 8;
+
 /// Rings around each cross-section of an elliptic capsule (as `surface_points` orders them:
 /// cap, cylinder, cap, then the two poles), stitched into triangles: an exact tessellation,
-/// a few hundred vertices per piece, with no hull to compute.
+/// a few dozen vertices per piece, with no hull to compute. With `cap_rings` 0 the caps are
+/// cones to the poles (for pieces of a chain, whose neighbours hide them).
 fn capsule_mesh(
     piece: &phantoms::geometry::EllipticCapsule,
+    cap_rings: usize,
     verts: &mut Vec<[f32; 3]>,
     tris: &mut Vec<[u32; 3]>,
 ) {
     const RING: usize = 12;
-    const CAP_RINGS: usize = 2;
-    let rings = 2 * CAP_RINGS + 2;
-    let pts = piece.surface_points(RING, CAP_RINGS);
+    let rings = 2 * cap_rings + 2;
+    let pts = piece.surface_points(RING, cap_rings);
     if pts.len() != rings * RING + 2 {
         return;
     }
@@ -1661,11 +1668,11 @@ fn capsule_mesh(
     }
 }
 
-/// The skin as a tube (a ring every 5 mm, 64 points around, with the surface's own normals),
-/// open at both ends: a tenth of the contact model's mesh, plenty to see through.
+/// The skin as a tube (a ring every 8 mm, 48 points around, with the surface's own normals),
+/// open at both ends: a twentieth of the contact model's mesh, plenty to see through.
 fn skin_mesh(skin: &phantoms::skin::SkinSurface) -> rerun::Mesh3D {
-    const AROUND: usize = 64;
-    let nz = (((skin.z_max_m - skin.z_min_m) / 0.005).ceil() as usize).max(2);
+    const AROUND: usize = 48;
+    let nz = (((skin.z_max_m - skin.z_min_m) / 0.008).ceil() as usize).max(2);
     let mut verts = Vec::with_capacity(AROUND * (nz + 1));
     let mut normals = Vec::with_capacity(AROUND * (nz + 1));
     for iz in 0..=nz {

@@ -645,9 +645,12 @@ impl SafetyMonitor {
             return Gate::Stop(StopKind::Slow);
         }
         let period = self.period();
-        // One period's travel per tick, so the first target already moves away (a target at
-        // the origin would make a servo that is retreating stop first).
-        let step = (self.limits.retract_speed_m_s * period).min(remaining);
+        // The nominal path runs at the retract speed in trial time, one period ahead, so the
+        // first target already moves away (a target at the origin would make a servo that is
+        // retreating stop first) and late ticks catch up; where the joints cannot follow, the
+        // share limit below holds the progress back.
+        let by_time = ((now - since_s + period) * self.limits.retract_speed_m_s).min(distance);
+        let step = (by_time - travelled_m).clamp(0.0, remaining);
         let straight = self.straight_retract(kinematics, &from, travelled_m, step, &q_last);
         let (q, travelled_m, now_off_path) = match straight {
             Some((q, ds)) => (q, travelled_m + ds, off_path),

@@ -651,6 +651,11 @@ impl SafetyMonitor {
         // share limit below holds the progress back.
         let by_time = ((now - since_s + period) * self.limits.retract_speed_m_s).min(distance);
         let step = (by_time - travelled_m).clamp(0.0, remaining);
+        if step <= 1e-12 {
+            // No time has passed since the last target (a repeated tick): hold it.
+            self.last_sent = Some(q_last);
+            return Gate::Retract(q_last);
+        }
         let straight = self.straight_retract(kinematics, &from, travelled_m, step, &q_last);
         let (q, travelled_m, now_off_path) = match straight {
             Some((q, ds)) => (q, travelled_m + ds, off_path),

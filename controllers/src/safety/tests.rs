@@ -975,3 +975,36 @@ fn a_retract_into_the_rm65_elbow_singularity_stays_within_the_joint_speed_share(
     let rules: Vec<Rule> = m.events().iter().map(|e| e.rule).collect();
     assert_eq!(rules[0], Rule::ForceHard, "{rules:?}");
 }
+
+#[test]
+fn a_repeated_tick_during_an_off_path_retract_holds_the_target() {
+    let q = tilted_q();
+    let kin = FencedKinematics {
+        joint: 0,
+        range: (-4.0, q[0]),
+    };
+    let mut m = SafetyMonitor::new(SafetyLimits::default());
+    let tick = |m: &mut SafetyMonitor, t: f64| {
+        let mut st = state_at(q, t);
+        st.tcp_pose = kin.probe_pose(&q);
+        let inputs = SafetyInputs {
+            now_s: t,
+            arm: Ok(&st),
+            ft: Ok(&sample(t)),
+            contact: pressing(15.0),
+            period_s: DT,
+        };
+        m.gate(&kin, &inputs, Some(&q))
+    };
+    let mut t = 1.0;
+    for _ in 0..10 {
+        assert!(matches!(tick(&mut m, t), Gate::Retract(_)));
+        t += DT;
+    }
+    let a = tick(&mut m, t);
+    let b = tick(&mut m, t);
+    assert!(matches!(a, Gate::Retract(_)), "{a:?}");
+    assert_eq!(a, b, "{:?}", m.events());
+    assert!(!m.events().iter().any(|e| e.rule == Rule::RetractFailed));
+    assert!(matches!(tick(&mut m, t + DT), Gate::Retract(_)));
+}

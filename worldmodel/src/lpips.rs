@@ -28,6 +28,7 @@ use tch::nn::{self, Module, VarStore};
 use tch::{Device, Kind, Tensor};
 
 use crate::checkpoint::{copy_into, read_tensors, CheckpointError};
+use crate::metrics::to_unit;
 
 /// (channels in, channels out, kernel, stride, padding, layer index in torchvision's AlexNet).
 const CONVS: [(i64, i64, i64, i64, i64, usize); 5] = [
@@ -57,8 +58,8 @@ pub enum LpipsError {
 
 /// The LPIPS network with its weights loaded.
 pub struct Lpips {
-    // Holds the variables the layers use.
-    _vs: VarStore,
+    /// Holds the variables the layers use.
+    vs: VarStore,
     convs: Vec<nn::Conv2D>,
     lins: Vec<nn::Conv2D>,
     shift: Tensor,
@@ -118,7 +119,7 @@ impl Lpips {
         let mut vs = vs;
         vs.freeze();
         Lpips {
-            _vs: vs,
+            vs,
             convs,
             lins,
             shift,
@@ -143,13 +144,13 @@ impl Lpips {
                 tensors.push((name.into(), Tensor::from_slice(&value).view([1, 3, 1, 1])));
             }
         }
-        copy_into(&[("", &model._vs)], tensors, path).map_err(wrap)?;
+        copy_into(&[("", &model.vs)], tensors, path).map_err(wrap)?;
         Ok(model)
     }
 
     /// Writes the weights in the layout [`Self::load`] reads.
     pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
-        crate::checkpoint::save_stores(&[("", &self._vs)], path)
+        crate::checkpoint::save_stores(&[("", &self.vs)], path)
     }
 
     /// Per-pair distances of two batches `[N, 1, H, W]` (or `[N, H, W]`) in [0, 1].
@@ -208,7 +209,7 @@ impl Lpips {
                 b.len()
             )));
         }
-        let t = |x: &[u8]| Tensor::from_slice(x).view([1, 1, px as i64, px as i64]) / 255.0;
+        let t = |x: &[u8]| Tensor::from_slice(&to_unit(x)).view([1, 1, px as i64, px as i64]);
         Ok(self.distance_batch(&t(a), &t(b))?[0])
     }
 }

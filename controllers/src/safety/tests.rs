@@ -746,6 +746,20 @@ fn tilted_q() -> [f64; 6] {
     [0.4, 0.0, 0.15, a.x, a.y, a.z]
 }
 
+/// One tick of an arm held at `q` on `kin` (its own TCP pose) pressed with 15 N, proposing `q`.
+fn pressed_tick(m: &mut SafetyMonitor, kin: &dyn Kinematics, q: [f64; 6], t: f64) -> Gate {
+    let mut st = state_at(q, t);
+    st.tcp_pose = kin.probe_pose(&q);
+    let inputs = SafetyInputs {
+        now_s: t,
+        arm: Ok(&st),
+        ft: Ok(&sample(t)),
+        contact: pressing(15.0),
+        period_s: DT,
+    };
+    m.gate(kin, &inputs, Some(&q))
+}
+
 /// Runs a force-hard retract to its end on `kin`; returns every gate after the breach and the
 /// probe's distance back along the breach pose's -z after each retract target.
 fn retract_on(kin: &dyn Kinematics, q: [f64; 6]) -> (SafetyMonitor, Vec<Gate>, Vec<f64>) {
@@ -755,16 +769,7 @@ fn retract_on(kin: &dyn Kinematics, q: [f64; 6]) -> (SafetyMonitor, Vec<Gate>, V
     let mut back = Vec::new();
     let mut t = 1.0;
     while t < 5.0 {
-        let mut st = state_at(q, t);
-        st.tcp_pose = kin.probe_pose(&q);
-        let inputs = SafetyInputs {
-            now_s: t,
-            arm: Ok(&st),
-            ft: Ok(&sample(t)),
-            contact: pressing(15.0),
-            period_s: DT,
-        };
-        let g = m.gate(kin, &inputs, Some(&q));
+        let g = pressed_tick(&mut m, kin, q, t);
         if let Gate::Retract(qr) = &g {
             back.push(-(from.inverse() * kin.probe_pose(qr)).translation.z);
         }
@@ -984,18 +989,7 @@ fn a_repeated_tick_during_an_off_path_retract_holds_the_target() {
         range: (-4.0, q[0]),
     };
     let mut m = SafetyMonitor::new(SafetyLimits::default());
-    let tick = |m: &mut SafetyMonitor, t: f64| {
-        let mut st = state_at(q, t);
-        st.tcp_pose = kin.probe_pose(&q);
-        let inputs = SafetyInputs {
-            now_s: t,
-            arm: Ok(&st),
-            ft: Ok(&sample(t)),
-            contact: pressing(15.0),
-            period_s: DT,
-        };
-        m.gate(&kin, &inputs, Some(&q))
-    };
+    let tick = |m: &mut SafetyMonitor, t: f64| pressed_tick(m, &kin, q, t);
     let mut t = 1.0;
     for _ in 0..10 {
         assert!(matches!(tick(&mut m, t), Gate::Retract(_)));

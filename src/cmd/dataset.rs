@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use worldmodel::data::{Dataset, Split};
 
-use crate::dataset::{dir_size, generate, GenerateConfig, SubjectChoice};
+use crate::dataset::{dagger, dir_size, generate, DaggerConfig, GenerateConfig, SubjectChoice};
 
 #[derive(clap::Args)]
 pub struct DatasetArgs {
@@ -18,8 +18,46 @@ pub struct DatasetArgs {
 pub enum DatasetCommand {
     /// Record carotid-directed, thyroid-directed and random-sweep trajectories on the twin.
     Generate(GenerateArgs),
+    /// DAgger data: the learned policy of a learned scenario drives (in turns with the expert)
+    /// on training subjects, and the expert's answer at every frame becomes its label.
+    Dagger(DaggerArgs),
     /// Validate a dataset and print its counts, size and action scales.
     Info(InfoArgs),
+}
+
+#[derive(clap::Args)]
+pub struct DaggerArgs {
+    /// A learned scenario (`[policy] kind = "learned"`): learner, task, starts, control.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Output folder (created; must be empty unless --force).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 16)]
+    pub trajectories: usize,
+    /// Length of each trajectory, seconds of trial time.
+    #[arg(long, default_value_t = 45.0)]
+    pub seconds: f64,
+    /// Probability that the learner drives a segment (the rest the expert drives).
+    #[arg(long, default_value_t = 0.7)]
+    pub learner_share: f64,
+    /// Length of a driving segment, seconds.
+    #[arg(long, default_value_t = 1.0)]
+    pub segment_s: f64,
+    /// Frame size (square) of the recorded frames.
+    #[arg(long, default_value_t = 64)]
+    pub image_px: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Worker threads (default: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Replace the dataset already in --out.
+    #[arg(long)]
+    pub force: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 #[derive(clap::Args)]
@@ -64,8 +102,38 @@ pub struct InfoArgs {
 pub fn run(a: DatasetArgs) -> Result<()> {
     match a.command {
         DatasetCommand::Generate(g) => run_generate(g),
+        DatasetCommand::Dagger(d) => run_dagger(d),
         DatasetCommand::Info(i) => run_info(i),
     }
+}
+
+fn run_dagger(a: DaggerArgs) -> Result<()> {
+    let cfg = DaggerConfig {
+        scenario: a.scenario,
+        out: a.out,
+        trajectories: a.trajectories,
+        seconds: a.seconds,
+        learner_share: a.learner_share,
+        segment_s: a.segment_s,
+        image_px: a.image_px,
+        seed: a.seed,
+        threads: a.threads,
+        progress: !a.quiet,
+        force: a.force,
+    };
+    let r = dagger(&cfg)?;
+    println!(
+        "{}: {} trajectories, {} frames, {} goal arrivals, {} stop labels; learner drove {:.1} % of steps, proposed the expert's answer at {:.1} %; {:.1} s wall",
+        r.root.display(),
+        r.trajectories,
+        r.frames,
+        r.arrivals,
+        r.stop_labels,
+        100.0 * r.learner_step_share,
+        100.0 * r.agreement,
+        r.wall_s
+    );
+    Ok(())
 }
 
 fn run_generate(a: GenerateArgs) -> Result<()> {

@@ -19,6 +19,11 @@ pub struct PolicyArgs {
     pub stage: u8,
     #[arg(long)]
     pub data: PathBuf,
+    /// More training trajectories (repeat the flag), e.g. `sonotwin dataset dagger` data; their
+    /// train split is added to --data's (the goal bank and tau_k come from all training data,
+    /// tau_k's held-out examples from --data). Each keeps its latent cache in its own folder.
+    #[arg(long = "extra-data")]
+    pub extra_data: Vec<PathBuf>,
     /// The world model (its frozen VAE makes the latents; stage 2 also rolls it).
     #[arg(long)]
     pub wm: PathBuf,
@@ -107,7 +112,20 @@ pub fn run(a: PolicyArgs) -> Result<()> {
         .cache
         .clone()
         .unwrap_or_else(|| a.data.join("latent_cache"));
-    let pdata = policy_data(&data, &wm, group, &cache, &mut |_, _| {})?;
+    let mut pdata = policy_data(&data, &wm, group, &cache, &mut |_, _| {})?;
+    for dir in &a.extra_data {
+        let extra = load_dataset(dir)?;
+        let more = policy_data(&extra, &wm, group, &dir.join("latent_cache"), &mut |_, _| {})
+            .with_context(|| format!("--extra-data {}", dir.display()))?;
+        println!(
+            "{}: {} more {} training trajectories",
+            dir.display(),
+            more.train.len(),
+            a.task
+        );
+        pdata.goal_count = pdata.goal_count.max(more.goal_count);
+        pdata.train.extend(more.train);
+    }
     let t0 = std::time::Instant::now();
     match a.stage {
         1 => {
@@ -149,11 +167,15 @@ pub fn run(a: PolicyArgs) -> Result<()> {
             })?;
             pb.finish_and_clear();
             model.history.push(format!(
-                "stage 1: {} epochs, {} steps on {} windows of {} ({}), {:.1} s",
+                "stage 1: {} epochs, {} steps on {} windows of {}{} ({}), {:.1} s",
                 report.epochs,
                 report.steps,
                 windows.len(),
                 a.data.display(),
+                a.extra_data
+                    .iter()
+                    .map(|d| format!(" + {}", d.display()))
+                    .collect::<String>(),
                 a.task,
                 report.seconds
             ));

@@ -26,12 +26,14 @@
 //! Each trajectory depends only on the seed and its own index: the same seed gives the same
 //! files bit for bit, whatever the thread count.
 
+mod dagger;
 mod recorder;
 mod run;
 mod steer;
 
+pub use dagger::{dagger, labelling_expert, DaggerConfig, DaggerPolicy, DaggerReport};
 pub use recorder::{box_downsample_into, FrameRecorder};
-pub use run::{run_trajectory, RunSummary};
+pub use run::{record, run_trajectory, RecordSpec, RecordingPolicy, RunSummary};
 pub use steer::{ArrivalEvent, SteeringPolicy, SweepConfig};
 
 use std::path::{Path, PathBuf};
@@ -310,7 +312,7 @@ pub fn generate(cfg: &GenerateConfig) -> Result<GenerateReport> {
 /// Refuses to mix datasets: `out` must be empty or missing, or (with `force`) hold a dataset or
 /// trajectory folders of one; then the manifest and every folder holding a `meta.toml` are
 /// removed first (nothing else is touched).
-fn prepare_out(out: &Path, force: bool) -> Result<()> {
+pub(crate) fn prepare_out(out: &Path, force: bool) -> Result<()> {
     if !out.exists() {
         return std::fs::create_dir_all(out)
             .with_context(|| format!("cannot create {}", out.display()));

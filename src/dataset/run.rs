@@ -6,25 +6,61 @@ use anyhow::{anyhow, bail, Result};
 use controllers::episode::{run_episode, EndReason, EpisodePorts, EpisodeSetup};
 use controllers::kinematics::ArmKinematics;
 use controllers::seed::stream_seed;
-use controllers::GoalJudge;
+use controllers::{GoalJudge, Policy};
 use phantoms::render::ProbeConfig;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sim::{BModeImager, PhantomJudge};
-use worldmodel::data::{GoalArrival, Group, Trajectory, TrajectoryMeta};
+use worldmodel::data::{FrameLabel, GoalArrival, Group, Split, Trajectory, TrajectoryMeta};
 
 use super::recorder::FrameRecorder;
-use super::steer::{directed_expert, sweep_expert, SteeringPolicy, SweepConfig};
+use super::steer::{directed_expert, sweep_expert, ArrivalEvent, SteeringPolicy, SweepConfig};
 use super::{GenerateConfig, TrajectoryPlan};
 use crate::policies::ScriptedExpert;
 use crate::scenario::Scenario;
-use crate::trial::{build_world, CampaignContext};
+use crate::trial::{build_world, CampaignContext, TrialWorld};
 
 /// What the loop did, besides the data.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunSummary {
     pub end: EndReason,
     pub waypoints: u32,
+}
+
+/// A policy that drives a recording and reports what it saw.
+pub trait RecordingPolicy: Policy {
+    /// Goals reached, in time order.
+    fn arrivals(&self) -> &[ArrivalEvent];
+    /// Random-sweep waypoints used.
+    fn waypoints(&self) -> u32 {
+        0
+    }
+    /// The expert's answer at each decision (trial time, label), for data whose labels are not
+    /// the executed motion (DAgger); `None`: labels follow from the poses.
+    fn answers(&self) -> Option<&[(f64, FrameLabel)]> {
+        None
+    }
+}
+
+impl RecordingPolicy for SteeringPolicy {
+    fn arrivals(&self) -> &[ArrivalEvent] {
+        SteeringPolicy::arrivals(self)
+    }
+
+    fn waypoints(&self) -> u32 {
+        SteeringPolicy::waypoints(self)
+    }
+}
+
+/// How a trajectory is recorded.
+pub struct RecordSpec<'a> {
+    pub id: &'a str,
+    pub group: Group,
+    pub split: Split,
+    pub frame_rate_hz: f64,
+    pub image_px: usize,
+    /// Free text for `meta.toml`'s `source`.
+    pub source: String,
 }
 
 /// Runs `plan` and returns its trajectory.
@@ -35,6 +71,66 @@ pub fn run_trajectory(
     plan: &TrajectoryPlan,
 ) -> Result<(Trajectory, RunSummary)> {
     let world = build_world(ctx, scenario, plan.world_index, cfg.seed)?;
+    let seed = world.seed;
+    let judge = PhantomJudge::new(
+        world.twin.clone(),
+        world.phantom.clone(),
+        world.task,
+        ctx.tolerances.clone(),
+        world.base_from_phantom,
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, "operator"));
+    let mut policy = match plan.group {
+        Group::Carotid | Group::Thyroid => SteeringPolicy::directed(
+            ScriptedExpert::new(
+                directed_expert(&mut rng),
+                ctx.calibration.clone(),
+                stream_seed(seed, "policy"),
+            ),
+            judge,
+            world.task,
+        ),
+        Group::Random => SteeringPolicy::sweep(
+            ScriptedExpert::new(
+                sweep_expert(&mut rng),
+                ctx.calibration.clone(),
+                stream_seed(seed, "policy"),
+            ),
+            world.twin.clone(),
+            world.phantom.clone(),
+            world.base_from_phantom,
+            SweepConfig::default(),
+            stream_seed(seed, "waypoints"),
+        ),
+    };
+    let spec = RecordSpec {
+        id: &plan.id,
+        group: plan.group,
+        split: plan.split,
+        frame_rate_hz: cfg.frame_rate_hz,
+        image_px: cfg.image_px,
+        source: format!(
+            "sonotwin dataset generate: twin (rapier), hybrid force control, {} (seed {}, trajectory {})",
+            if plan.group.is_directed() {
+                "scripted expert walking the goals"
+            } else {
+                "random-waypoint sweep"
+            },
+            cfg.seed,
+            plan.world_index
+        ),
+    };
+    record(ctx, scenario, &world, &spec, &mut policy)
+}
+
+/// Runs the closed loop on `world` with `policy` and records the trajectory of `spec`.
+pub fn record<P: RecordingPolicy>(
+    ctx: &CampaignContext,
+    scenario: &Scenario,
+    world: &TrialWorld,
+    spec: &RecordSpec<'_>,
+    policy: &mut P,
+) -> Result<(Trajectory, RunSummary)> {
     let seed = world.seed;
     let shared = &world.twin;
     let (mut arm, mut ft, mut clock) = sim::ports(shared);
@@ -50,43 +146,16 @@ pub fn run_trajectory(
     let mut loop_imager = imager(ProbeConfig::default())?;
     let mut recorder = FrameRecorder::new(
         imager(ProbeConfig::default())?,
-        cfg.frame_rate_hz,
-        cfg.image_px,
+        spec.frame_rate_hz,
+        spec.image_px,
     );
-    let judge = || {
-        PhantomJudge::new(
-            shared.clone(),
-            world.phantom.clone(),
-            world.task,
-            ctx.tolerances.clone(),
-            world.base_from_phantom,
-        )
-    };
-    let mut loop_judge = judge();
-    let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, "operator"));
-    let mut policy = match plan.group {
-        Group::Carotid | Group::Thyroid => SteeringPolicy::directed(
-            ScriptedExpert::new(
-                directed_expert(&mut rng),
-                ctx.calibration.clone(),
-                stream_seed(seed, "policy"),
-            ),
-            judge(),
-            world.task,
-        ),
-        Group::Random => SteeringPolicy::sweep(
-            ScriptedExpert::new(
-                sweep_expert(&mut rng),
-                ctx.calibration.clone(),
-                stream_seed(seed, "policy"),
-            ),
-            shared.clone(),
-            world.phantom.clone(),
-            world.base_from_phantom,
-            SweepConfig::default(),
-            stream_seed(seed, "waypoints"),
-        ),
-    };
+    let mut loop_judge = PhantomJudge::new(
+        shared.clone(),
+        world.phantom.clone(),
+        world.task,
+        ctx.tolerances.clone(),
+        world.base_from_phantom,
+    );
     let kin = ArmKinematics::new(ctx.model.clone());
     let control = scenario.control.hybrid();
     let setup = EpisodeSetup {
@@ -102,19 +171,19 @@ pub fn run_trajectory(
         ft: &mut ft,
         clock: &mut clock,
         imager: &mut loop_imager,
-        policy: &mut policy,
+        policy: &mut *policy,
         judge: &mut loop_judge as &mut dyn GoalJudge,
     };
     let outcome =
-        run_episode(ports, &setup, &mut recorder).map_err(|e| anyhow!("{}: {e}", plan.id))?;
+        run_episode(ports, &setup, &mut recorder).map_err(|e| anyhow!("{}: {e}", spec.id))?;
     if let Some(e) = recorder.error.take() {
-        bail!("{}: recording failed: {e}", plan.id);
+        bail!("{}: recording failed: {e}", spec.id);
     }
     let n = recorder.times_s.len();
     if n < 2 {
         bail!(
             "{}: the loop ended after {n} frames ({:?})",
-            plan.id,
+            spec.id,
             outcome.end
         );
     }
@@ -129,44 +198,48 @@ pub fn run_trajectory(
     let mut last = 0usize;
     for a in policy.arrivals() {
         let rel = a.time_s - t0;
-        if rel > times_s[n - 1] + 0.5 / cfg.frame_rate_hz {
+        if rel > times_s[n - 1] + 0.5 / spec.frame_rate_hz {
             continue;
         }
-        let i = times_s.partition_point(|t| *t < rel).min(n - 1);
         // The nearest frame, kept in time order.
-        let frame = if i > 0 && (rel - times_s[i - 1]) < (times_s[i] - rel) {
-            i - 1
-        } else {
-            i
-        }
-        .max(last);
+        let frame = nearest_frame(&times_s, rel).max(last);
         last = frame;
         goal_arrivals.push(GoalArrival {
             goal: a.goal,
             frame,
         });
     }
-    let directed = plan.group.is_directed();
+    // Each frame takes the answer given at the decision nearest to it (frames and decisions
+    // run on the same tick grid at the same rate, so that is the decision of the same tick).
+    let labels = policy.answers().map(|answers| {
+        let decision_times: Vec<f64> = answers.iter().map(|(t, _)| t - t0).collect();
+        times_s
+            .iter()
+            .map(|&t| {
+                if decision_times.is_empty() {
+                    return FrameLabel {
+                        goal: None,
+                        axis: 0,
+                        bin: 2,
+                        stop: false,
+                    };
+                }
+                answers[nearest_frame(&decision_times, t)].1
+            })
+            .collect::<Vec<_>>()
+    });
+    let directed = spec.group.is_directed();
     let meta = TrajectoryMeta {
-        id: plan.id.clone(),
+        id: spec.id.to_string(),
         subject: world.subject.clone(),
-        split: plan.split,
-        group: plan.group,
+        split: spec.split,
+        group: spec.group,
         task: Some(world.task.name().to_string()),
-        frame_rate_hz: cfg.frame_rate_hz,
-        image_px: cfg.image_px,
+        frame_rate_hz: spec.frame_rate_hz,
+        image_px: spec.image_px,
         frame_count: n,
         seed,
-        source: format!(
-            "sonotwin dataset generate: twin (rapier), hybrid force control, {} (seed {}, trajectory {})",
-            if directed {
-                "scripted expert walking the goals"
-            } else {
-                "random-waypoint sweep"
-            },
-            cfg.seed,
-            plan.world_index
-        ),
+        source: spec.source.clone(),
         goal_names: if directed {
             world
                 .task
@@ -185,6 +258,7 @@ pub fn run_trajectory(
         times_s,
         poses: std::mem::take(&mut recorder.poses),
         wrenches: Some(std::mem::take(&mut recorder.wrenches)),
+        labels,
     };
     Ok((
         trajectory,
@@ -193,4 +267,15 @@ pub fn run_trajectory(
             waypoints: policy.waypoints(),
         },
     ))
+}
+
+/// Index of the time in `times_s` (increasing) nearest to `t`.
+fn nearest_frame(times_s: &[f64], t: f64) -> usize {
+    let n = times_s.len();
+    let i = times_s.partition_point(|x| *x < t).min(n - 1);
+    if i > 0 && (t - times_s[i - 1]) < (times_s[i] - t) {
+        i - 1
+    } else {
+        i
+    }
 }

@@ -274,7 +274,8 @@ pub fn policy_data(
         goal_count: 0,
     };
     for (i, t) in dataset.trajectories.iter().enumerate() {
-        if t.meta.group != group || t.meta.goal_arrivals.is_empty() {
+        // Labelled by an expert (DAgger), a trajectory counts even where no goal was reached.
+        if t.meta.group != group || (t.meta.goal_arrivals.is_empty() && t.labels.is_none()) {
             continue;
         }
         data.goal_count = data.goal_count.max(t.meta.goal_names.len()).max(

@@ -11,6 +11,7 @@
 //! <root>/<id>/frames.npy         uint8 [N, H, W], numpy format 1.0, C order (H = W = image_px)
 //! <root>/<id>/poses.csv          one row per frame: time and probe pose (+ wrench)
 //! <root>/<id>/meta.toml          subject, split, group, goal arrivals
+//! <root>/<id>/labels.csv         optional: the expert's action at each frame (DAgger data)
 //! ```
 //!
 //! `dataset.toml` (unknown keys are errors):
@@ -32,6 +33,9 @@
 //! (TCP: face centre, +z along the beam, +x along the array) in the phantom / patient frame, a
 //! translation in metres and a unit quaternion (norm within 1e-3; normalised on load). The
 //! number of rows equals the number of frames.
+//!
+//! `<id>/labels.csv` (optional): the expert's action at every frame, for data where the executed
+//! motion is not the label (DAgger: a learner drives, the expert answers); see [`labels`].
 //!
 //! `<id>/meta.toml` (unknown keys are errors):
 //! ```toml
@@ -82,6 +86,7 @@
 
 mod dataset;
 mod error;
+pub mod labels;
 mod meta;
 pub mod npy;
 pub mod poses;
@@ -95,6 +100,7 @@ pub use dataset::{
     rms_scales, write_manifest, Dataset, GroupSummary, MANIFEST_FILE, MIN_ACTION_SCALE,
 };
 pub use error::DataError;
+pub use labels::{FrameLabel, LABELS_FILE};
 pub use meta::{
     DatasetManifest, GoalArrival, Group, Split, TrajectoryMeta, FORMAT_NAME, FORMAT_VERSION,
 };

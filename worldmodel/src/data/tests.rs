@@ -58,6 +58,7 @@ fn synthetic(id: &str, group: Group, split: Split, n: usize, wrench: bool) -> Tr
                 .map(|i| [0.1, -0.2, 4.0 + i as f64, 0.0, 0.01, -0.02])
                 .collect()
         }),
+        labels: None,
     }
 }
 
@@ -420,4 +421,34 @@ fn policy_windows_carry_goals_and_stops() {
         }
     }
     assert!(stops > 0);
+}
+
+#[test]
+fn expert_labels_round_trip_and_must_cover_every_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut t = synthetic("carotid_000", Group::Carotid, Split::Train, 6, false);
+    t.labels = Some(
+        (0..6)
+            .map(|i| FrameLabel {
+                goal: if i < 5 { Some(i / 3) } else { None },
+                axis: (i % 6) as u8,
+                bin: (i % 5) as u8,
+                stop: i == 2,
+            })
+            .collect(),
+    );
+    write_dataset(dir.path(), std::slice::from_ref(&t));
+    let d = Dataset::load(dir.path()).unwrap();
+    assert_eq!(d.trajectories[0].labels, t.labels);
+    // One row short: named by file.
+    let path = dir.path().join("carotid_000").join(LABELS_FILE);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let short: String = text.lines().take(6).map(|l| format!("{l}\n")).collect();
+    std::fs::write(&path, short).unwrap();
+    let e = Dataset::load(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("labels.csv") && e.contains("5 label rows"), "{e}");
+    // A goal beyond the trajectory's goal names.
+    std::fs::write(&path, text.replace("1,4,4,0", "2,4,4,0")).unwrap();
+    let e = Dataset::load(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("labels.csv") && e.contains("`goal`"), "{e}");
 }

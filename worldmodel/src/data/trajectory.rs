@@ -7,6 +7,7 @@ use nalgebra::Isometry3;
 
 use super::error::DataError;
 use super::meta::{read_toml, write_toml, TrajectoryMeta};
+use super::labels::{self, FrameLabel, LABELS_FILE};
 use super::{npy, poses};
 
 /// File names inside a trajectory folder.
@@ -28,6 +29,9 @@ pub struct Trajectory {
     pub poses: Vec<Isometry3<f64>>,
     /// Contact wrench on the probe in the probe frame, `[fx, fy, fz, tx, ty, tz]` (N, N m).
     pub wrenches: Option<Vec<[f64; 6]>>,
+    /// The expert's answer at each frame (`labels.csv`, written by `sonotwin dataset dagger`);
+    /// `None`: labels follow from the poses and the goal arrivals.
+    pub labels: Option<Vec<FrameLabel>>,
 }
 
 impl Trajectory {
@@ -133,6 +137,23 @@ impl Trajectory {
                 return Err(mismatch(POSES_FILE, format!("row {k}: wrench not finite")));
             }
         }
+        if let Some(l) = &self.labels {
+            if l.len() != n {
+                return Err(mismatch(
+                    LABELS_FILE,
+                    format!("{} label rows: expected {n} (one per frame)", l.len()),
+                ));
+            }
+            let goals = self.meta.goal_names.len();
+            if let Some(k) = l.iter().position(|r| {
+                r.goal.is_some_and(|g| g >= goals) || r.axis > 5 || r.bin > 4
+            }) {
+                return Err(mismatch(
+                    LABELS_FILE,
+                    format!("row {k}: expected goal < {goals} (goal_names), axis 0..=5, bin 0..=4"),
+                ));
+            }
+        }
         let expected = n * self.frame_pixels();
         if self.frames.len() != expected {
             return Err(mismatch(
@@ -203,12 +224,19 @@ impl Trajectory {
                 ),
             });
         }
+        let labels_path = dir.join(LABELS_FILE);
+        let labels = if labels_path.is_file() {
+            Some(labels::read(&labels_path, meta.goal_names.len())?)
+        } else {
+            None
+        };
         let t = Trajectory {
             meta,
             frames: arr.data,
             times_s: table.times_s,
             poses: table.poses,
             wrenches: table.wrenches,
+            labels,
         };
         t.validate(dir)?;
         Ok(t)
@@ -229,5 +257,8 @@ pub fn write_trajectory(root: &Path, t: &Trajectory) -> Result<(), DataError> {
         &t.poses,
         t.wrenches.as_deref(),
     )?;
+    if let Some(l) = &t.labels {
+        labels::write(&dir.join(LABELS_FILE), l)?;
+    }
     write_toml(&dir.join(META_FILE), &t.meta)
 }

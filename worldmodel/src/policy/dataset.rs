@@ -24,6 +24,9 @@ pub struct PolicyTrajectory {
     /// Number of goals of the task (the recording's `goal_names`); 0 = one more than the largest
     /// goal in `goal_arrivals`.
     pub goal_count: usize,
+    /// The expert's label at each frame where it was asked rather than followed (DAgger data,
+    /// `labels.csv`); `None`: labels follow from `motions` and `goal_arrivals`.
+    pub expert_labels: Option<Vec<Option<StepLabel>>>,
 }
 
 impl PolicyTrajectory {
@@ -53,6 +56,18 @@ impl PolicyTrajectory {
                 .collect(),
             goal_offset,
             goal_count: t.meta.goal_names.len(),
+            expert_labels: t.labels.as_ref().map(|l| {
+                l.iter()
+                    .map(|f| {
+                        f.goal.map(|goal| StepLabel {
+                            axis: f.axis as usize,
+                            bin: f.bin as usize,
+                            stop: f.stop,
+                            goal,
+                        })
+                    })
+                    .collect()
+            }),
         })
     }
 
@@ -160,13 +175,28 @@ impl PolicyDataset {
             }
             check_arrivals(&t.goal_arrivals, n, t.task_goals())
                 .map_err(|e| PolicyError::Data(format!("trajectory {ti}: {e}")))?;
-            let Some(&(_, last_arrival)) = t.goal_arrivals.last() else {
-                // A recording without goals (random sweeps) has nothing to imitate.
-                continue;
+            let (labels, last_frame) = match &t.expert_labels {
+                Some(l) if l.len() != n => {
+                    return Err(PolicyError::Data(format!(
+                        "trajectory {ti}: {} expert labels for {n} frames",
+                        l.len()
+                    )))
+                }
+                // Asked of the expert at every frame the learner visited: all of them count.
+                Some(l) => (l.clone(), n - 1),
+                None => {
+                    let Some(&(_, last_arrival)) = t.goal_arrivals.last() else {
+                        // A recording without goals (random sweeps) has nothing to imitate.
+                        continue;
+                    };
+                    (
+                        frame_labels(cal, &t.motions, &t.goal_arrivals, n, stride_frames),
+                        last_arrival,
+                    )
+                }
             };
-            let labels = frame_labels(cal, &t.motions, &t.goal_arrivals, n, stride_frames);
             let k = t.task_goals();
-            for frame in 0..=last_arrival {
+            for frame in 0..=last_frame {
                 let steps: Vec<Option<StepLabel>> = (0..horizon)
                     .map(|h| labels.get(frame + h * stride_frames).copied().flatten())
                     .collect();
@@ -339,6 +369,46 @@ mod tests {
         assert_eq!(b.stop.double_value(&[2, 0]), 1.0);
         assert_eq!(b.valid.double_value(&[2, 1]), 0.0);
         assert_eq!(b.goal_end.int64_value(&[0]), 2);
+    }
+
+    #[test]
+    fn expert_labels_replace_the_pose_labels() {
+        let world = ToyWorld::new(8, 3);
+        let mut trajs = synthetic_trajectories(&world, 1, 5);
+        let cal = test_calibration();
+        let n = trajs[0].motions.len() + 1;
+        let plain = PolicyDataset::new(&trajs, &cal, 4, 2, 1).unwrap();
+        // The expert says: large -y everywhere, stop at frame 3, nothing after frame n - 3.
+        trajs[0].expert_labels = Some(
+            (0..n)
+                .map(|f| {
+                    (f < n - 2).then_some(StepLabel {
+                        axis: 1,
+                        bin: 0,
+                        stop: f == 3,
+                        goal: 0,
+                    })
+                })
+                .collect(),
+        );
+        let ds = PolicyDataset::new(&trajs, &cal, 4, 2, 1).unwrap();
+        assert_eq!(ds.len(), n - 2);
+        assert_ne!(ds.len(), plain.len());
+        let all: Vec<usize> = (0..ds.len()).collect();
+        let b = ds.batch(&all, Device::Cpu);
+        assert_eq!(b.axis.sum(Kind::Int64).int64_value(&[]), 2 * (n as i64 - 2) - 1);
+        assert_eq!(b.bin.double_value(&[0, 0]), 0.0);
+        assert_eq!(b.stop.double_value(&[3, 0]), 1.0);
+        assert_eq!(b.stop.double_value(&[2, 1]), 1.0);
+        assert_eq!(b.stop.sum(Kind::Float).double_value(&[]), 2.0);
+        // The last window's second step is past the labelled frames: masked.
+        assert_eq!(b.valid.double_value(&[n as i64 - 3, 1]), 0.0);
+        trajs[0].expert_labels.as_mut().unwrap().pop();
+        let e = PolicyDataset::new(&trajs, &cal, 4, 2, 1)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("expert labels for"), "{e}");
     }
 
     #[test]

@@ -127,6 +127,7 @@ impl ToyWorld {
             goal_arrivals: arrivals,
             goal_offset: 0,
             goal_count: self.goals.len(),
+            expert_labels: None,
         }
     }
 }

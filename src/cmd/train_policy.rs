@@ -115,8 +115,14 @@ pub fn run(a: PolicyArgs) -> Result<()> {
     let mut pdata = policy_data(&data, &wm, group, &cache, &mut |_, _| {})?;
     for dir in &a.extra_data {
         let extra = load_dataset(dir)?;
-        let more = policy_data(&extra, &wm, group, &dir.join("latent_cache"), &mut |_, _| {})
-            .with_context(|| format!("--extra-data {}", dir.display()))?;
+        let more = policy_data(
+            &extra,
+            &wm,
+            group,
+            &dir.join("latent_cache"),
+            &mut |_, _| {},
+        )
+        .with_context(|| format!("--extra-data {}", dir.display()))?;
         println!(
             "{}: {} more {} training trajectories",
             dir.display(),

@@ -137,10 +137,13 @@ impl Policy for DaggerPolicy {
             self.left_in_segment = self.segment_steps;
         }
         self.left_in_segment -= 1;
-        let gt = self.judge.ground_truth(self.active).ok_or(PortError::Other {
-            port: "policy",
-            detail: format!("no ground truth for goal {}", self.active),
-        })?;
+        let gt = self
+            .judge
+            .ground_truth(self.active)
+            .ok_or(PortError::Other {
+                port: "policy",
+                detail: format!("no ground truth for goal {}", self.active),
+            })?;
         let reached = gt.goal_reached;
         let answer = self.expert.decide(&Observation {
             privileged: Some(gt),
@@ -377,7 +380,13 @@ pub fn dagger(cfg: &DaggerConfig) -> Result<DaggerReport> {
         stop_labels += st;
     }
     let [learner, steps, agreed] = counts;
-    let share = |k: u64| if steps == 0 { 0.0 } else { k as f64 / steps as f64 };
+    let share = |k: u64| {
+        if steps == 0 {
+            0.0
+        } else {
+            k as f64 / steps as f64
+        }
+    };
     let mut manifest = DatasetManifest::new(cfg.image_px, rate, ids);
     manifest.source = format!(
         "sonotwin dataset dagger --scenario {} --trajectories {} --seconds {} --learner-share {} --segment-s {} --image-px {} --seed {}",

@@ -37,7 +37,12 @@ pub fn encode(labels: &[FrameLabel]) -> String {
     s.push('\n');
     for l in labels {
         let goal = l.goal.map_or(-1, |g| g as i64);
-        s.push_str(&format!("{goal},{},{},{}\n", l.axis, l.bin, u8::from(l.stop)));
+        s.push_str(&format!(
+            "{goal},{},{},{}\n",
+            l.axis,
+            l.bin,
+            u8::from(l.stop)
+        ));
     }
     s
 }
@@ -49,7 +54,10 @@ pub fn decode(path: &Path, text: &str, goal_count: usize) -> Result<Vec<FrameLab
         line,
         message,
     };
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
     match lines.next() {
         Some((_, h)) if h.trim().trim_start_matches('\u{feff}') == LABELS_HEADER => {}
         Some((i, h)) => {

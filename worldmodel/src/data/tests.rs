@@ -446,7 +446,10 @@ fn expert_labels_round_trip_and_must_cover_every_frame() {
     let short: String = text.lines().take(6).map(|l| format!("{l}\n")).collect();
     std::fs::write(&path, short).unwrap();
     let e = Dataset::load(dir.path()).unwrap_err().to_string();
-    assert!(e.contains("labels.csv") && e.contains("5 label rows"), "{e}");
+    assert!(
+        e.contains("labels.csv") && e.contains("5 label rows"),
+        "{e}"
+    );
     // A goal beyond the trajectory's goal names.
     std::fs::write(&path, text.replace("1,4,4,0", "2,4,4,0")).unwrap();
     let e = Dataset::load(dir.path()).unwrap_err().to_string();

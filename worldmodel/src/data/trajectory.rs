@@ -6,8 +6,8 @@ use controllers::primitives::RelativeMotion;
 use nalgebra::Isometry3;
 
 use super::error::DataError;
-use super::meta::{read_toml, write_toml, TrajectoryMeta};
 use super::labels::{self, FrameLabel, LABELS_FILE};
+use super::meta::{read_toml, write_toml, TrajectoryMeta};
 use super::{npy, poses};
 
 /// File names inside a trajectory folder.
@@ -145,9 +145,10 @@ impl Trajectory {
                 ));
             }
             let goals = self.meta.goal_names.len();
-            if let Some(k) = l.iter().position(|r| {
-                r.goal.is_some_and(|g| g >= goals) || r.axis > 5 || r.bin > 4
-            }) {
+            if let Some(k) = l
+                .iter()
+                .position(|r| r.goal.is_some_and(|g| g >= goals) || r.axis > 5 || r.bin > 4)
+            {
                 return Err(mismatch(
                     LABELS_FILE,
                     format!("row {k}: expected goal < {goals} (goal_names), axis 0..=5, bin 0..=4"),

@@ -396,7 +396,10 @@ mod tests {
         assert_ne!(ds.len(), plain.len());
         let all: Vec<usize> = (0..ds.len()).collect();
         let b = ds.batch(&all, Device::Cpu);
-        assert_eq!(b.axis.sum(Kind::Int64).int64_value(&[]), 2 * (n as i64 - 2) - 1);
+        assert_eq!(
+            b.axis.sum(Kind::Int64).int64_value(&[]),
+            2 * (n as i64 - 2) - 1
+        );
         assert_eq!(b.bin.double_value(&[0, 0]), 0.0);
         assert_eq!(b.stop.double_value(&[3, 0]), 1.0);
         assert_eq!(b.stop.double_value(&[2, 1]), 1.0);

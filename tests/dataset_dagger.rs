@@ -21,6 +21,7 @@ fn learned_scenario() -> PathBuf {
 fn config(out: &Path, share: f64) -> DaggerConfig {
     DaggerConfig {
         scenario: learned_scenario(),
+        policy: None,
         out: out.to_path_buf(),
         trajectories: 2,
         seconds: 4.0,
@@ -124,6 +125,15 @@ fn the_learner_drives_exactly_as_asked() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("learned"), "{e}");
+    // A --policy that is not there is named before anything runs.
+    let e = dagger(&DaggerConfig {
+        policy: Some(dir.path().join("no_such_policy")),
+        ..config(&dir.path().join("missing"), 0.5)
+    })
+    .unwrap_err();
+    let e = format!("{e:#}");
+    assert!(e.contains("no_such_policy"), "{e}");
+    assert!(!dir.path().join("missing").exists(), "nothing written");
 }
 
 /// Stops at every step, wherever it is.

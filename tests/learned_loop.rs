@@ -267,6 +267,7 @@ fn shipped_learned_scenarios_load_their_checkpoints_and_run() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
     for name in [
         "carotid_learned.toml",
+        "carotid_dagger.toml",
         "thyroid_learned.toml",
         "carotid_wm_imager.toml",
     ] {

@@ -30,6 +30,9 @@ pub struct DaggerArgs {
     /// A learned scenario (`[policy] kind = "learned"`): learner, task, starts, control.
     #[arg(long)]
     pub scenario: PathBuf,
+    /// The learner's policy checkpoint instead of the scenario's (one scenario, every round).
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
     /// Output folder (created; must be empty unless --force).
     #[arg(long)]
     pub out: PathBuf,
@@ -110,6 +113,7 @@ pub fn run(a: DatasetArgs) -> Result<()> {
 fn run_dagger(a: DaggerArgs) -> Result<()> {
     let cfg = DaggerConfig {
         scenario: a.scenario,
+        policy: a.policy,
         out: a.out,
         trajectories: a.trajectories,
         seconds: a.seconds,

@@ -33,7 +33,6 @@ use worldmodel::data::{
 use super::run::{record, RecordSpec, RecordingPolicy};
 use super::steer::ArrivalEvent;
 use super::RENDER_PX;
-use crate::learned::LearnedAssets;
 use crate::policies::{ExpertConfig, ScriptedExpert};
 use crate::scenario::{PolicySpec, Scenario, SubjectSelection, TaskKind};
 use crate::trial::{build_world, CampaignContext};
@@ -199,6 +198,9 @@ pub struct DaggerConfig {
     /// A learned scenario (`[policy] kind = "learned"`): the learner, the task, the start
     /// distribution, control and safety.
     pub scenario: PathBuf,
+    /// The learner's checkpoint instead of the scenario's (a path from the working folder), so
+    /// one scenario serves every DAgger round.
+    pub policy: Option<PathBuf>,
     pub out: PathBuf,
     pub trajectories: usize,
     pub seconds: f64,
@@ -267,6 +269,10 @@ fn dagger_scenario(cfg: &DaggerConfig) -> Result<Scenario> {
             cfg.scenario.display()
         );
     }
+    if let (Some(p), PolicySpec::Learned { checkpoint, .. }) = (&cfg.policy, &mut s.policy) {
+        *checkpoint =
+            std::path::absolute(p).with_context(|| format!("--policy {}", p.display()))?;
+    }
     // Never record on held-out people: the data trains the policy.
     s.subjects = SubjectSelection::Group("train".into());
     s.trials = cfg.trajectories as u32;
@@ -287,14 +293,18 @@ fn task_group(task: TaskKind) -> Group {
 pub fn dagger(cfg: &DaggerConfig) -> Result<DaggerReport> {
     cfg.validate()?;
     let scenario = dagger_scenario(cfg)?;
-    super::prepare_out(&cfg.out, cfg.force)?;
     let started = Instant::now();
     tch::set_num_threads(1);
+    // Loads the learner (and names a bad checkpoint) before anything is written.
     let ctx = CampaignContext::new(&scenario)?;
-    let assets = LearnedAssets::load(&scenario)?;
+    super::prepare_out(&cfg.out, cfg.force)?;
     let group = task_group(scenario.task);
     let rate = scenario.episode.policy_rate_hz;
     let segment_steps = (cfg.segment_s * rate).round().max(1.0) as u32;
+    let learner = match &scenario.policy {
+        PolicySpec::Learned { checkpoint, .. } => scenario.resolve(checkpoint),
+        _ => cfg.scenario.clone(),
+    };
     let bar = if cfg.progress {
         let b = ProgressBar::new(cfg.trajectories as u64);
         b.set_style(
@@ -325,7 +335,7 @@ pub fn dagger(cfg: &DaggerConfig) -> Result<DaggerReport> {
                         world.base_from_phantom,
                     );
                     let mut policy = DaggerPolicy::new(
-                        assets.policy(stream_seed(world.seed, "learner"))?,
+                        ctx.learned.policy(stream_seed(world.seed, "learner"))?,
                         ScriptedExpert::new(
                             labelling_expert(),
                             ctx.calibration.clone(),
@@ -345,7 +355,7 @@ pub fn dagger(cfg: &DaggerConfig) -> Result<DaggerReport> {
                         image_px: cfg.image_px,
                         source: format!(
                             "sonotwin dataset dagger: learner {} driving {:.0} % of {:.2} s segments, clean expert labels (seed {}, trajectory {i})",
-                            cfg.scenario.display(),
+                            learner.display(),
                             100.0 * cfg.learner_share,
                             cfg.segment_s,
                             cfg.seed
@@ -389,8 +399,12 @@ pub fn dagger(cfg: &DaggerConfig) -> Result<DaggerReport> {
     };
     let mut manifest = DatasetManifest::new(cfg.image_px, rate, ids);
     manifest.source = format!(
-        "sonotwin dataset dagger --scenario {} --trajectories {} --seconds {} --learner-share {} --segment-s {} --image-px {} --seed {}",
+        "sonotwin dataset dagger --scenario {}{} --trajectories {} --seconds {} --learner-share {} --segment-s {} --image-px {} --seed {}",
         cfg.scenario.display(),
+        cfg.policy
+            .as_ref()
+            .map(|p| format!(" --policy {}", p.display()))
+            .unwrap_or_default(),
         cfg.trajectories,
         cfg.seconds,
         cfg.learner_share,

@@ -69,6 +69,13 @@ pub struct SafetyLimits {
     /// frozen-data check waits 50 polls). 0 disables the rule.
     pub ft_frozen_s: f64,
     pub ft_frozen_motion_m: f64,
+    /// Bit-identical raw readings for this long mean a stuck sensor even while the probe holds
+    /// still: then only the patient moves the contact, and breathing against a held probe can
+    /// add several newtons that a stuck reading hides. Off by default (0) because a noise-free
+    /// sensor (an ideal twin sensor, a controller resending one cached sample) repeats itself
+    /// legitimately on a still probe; turn it on where the sensor is known to be live, as the
+    /// safety campaigns do (0.5 s: 250 samples at 500 Hz, 25 of the RealMan driver's 20 ms polls).
+    pub ft_frozen_static_s: f64,
 }
 
 impl Default for SafetyLimits {
@@ -94,6 +101,7 @@ impl Default for SafetyLimits {
             ft_max_rate_nm_s: 5.0,
             ft_frozen_s: 0.1,
             ft_frozen_motion_m: 0.5e-3,
+            ft_frozen_static_s: 0.0,
         }
     }
 }
@@ -134,6 +142,7 @@ impl SafetyLimits {
             ("ft_max_rate_nm_s", self.ft_max_rate_nm_s),
             ("ft_frozen_s", self.ft_frozen_s),
             ("ft_frozen_motion_m", self.ft_frozen_motion_m),
+            ("ft_frozen_static_s", self.ft_frozen_static_s),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!(

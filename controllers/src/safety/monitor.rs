@@ -534,9 +534,12 @@ impl SafetyMonitor {
                 });
                 run.moved_m = run.moved_m.max((p - run.start_m).norm());
                 let lasted = s.time_s - run.since_s;
+                let since = run.since_s;
                 if lasted >= l.ft_frozen_s && run.moved_m >= l.ft_frozen_motion_m {
-                    let since = run.since_s;
                     return Some((Rule::FtFrozen, lasted, l.ft_frozen_s, since));
+                }
+                if l.ft_frozen_static_s > 0.0 && lasted >= l.ft_frozen_static_s {
+                    return Some((Rule::FtFrozen, lasted, l.ft_frozen_static_s, since));
                 }
             } else {
                 self.frozen = None;

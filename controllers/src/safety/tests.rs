@@ -477,6 +477,30 @@ fn identical_readings_of_a_probe_holding_still_are_not_a_fault() {
 }
 
 #[test]
+fn a_stuck_sensor_on_a_still_probe_trips_when_the_sensor_is_known_live() {
+    let lim = SafetyLimits {
+        ft_frozen_static_s: 0.5,
+        ..SafetyLimits::default()
+    };
+    let mut m = SafetyMonitor::new(lim.clone());
+    let mut fired_at = None;
+    for i in 0..200 {
+        let t = i as f64 * DT;
+        let g = gate(&mut m, &tick_raw(t, q0(), raw(t, -4.0), 4.0), Some(q0()));
+        if let Gate::Retract(_) = g {
+            fired_at = Some(t);
+            break;
+        }
+    }
+    let at = fired_at.expect("a stuck sensor on a still probe was seen");
+    assert!(
+        at >= lim.ft_frozen_static_s - 1e-9 && at <= lim.ft_frozen_static_s + 2.0 * DT,
+        "{at}"
+    );
+    assert_eq!(m.events().last().expect("event").rule, Rule::FtFrozen);
+}
+
+#[test]
 fn a_noisy_live_sensor_on_a_moving_probe_passes() {
     let mut m = SafetyMonitor::new(SafetyLimits::default());
     let mut q = q0();

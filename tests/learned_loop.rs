@@ -269,6 +269,7 @@ fn shipped_learned_scenarios_load_their_checkpoints_and_run() {
         "carotid_learned.toml",
         "carotid_dagger.toml",
         "thyroid_learned.toml",
+        "thyroid_dagger.toml",
         "carotid_wm_imager.toml",
     ] {
         let mut s = Scenario::load(&dir.join(name)).expect("shipped scenario loads");

@@ -42,6 +42,18 @@ pub struct CampaignContext {
 }
 
 impl CampaignContext {
+    /// The goal judge of `world` (phantom ground truth under the campaign's tolerances); each
+    /// caller gets its own, as policies and the loop each keep one.
+    pub fn judge(&self, world: &TrialWorld) -> PhantomJudge {
+        PhantomJudge::new(
+            world.twin.clone(),
+            world.phantom.clone(),
+            world.task,
+            self.tolerances.clone(),
+            world.base_from_phantom,
+        )
+    }
+
     pub fn new(scenario: &Scenario) -> Result<Self> {
         if scenario.arm != ArmSpec::Twin {
             bail!("arm = {:?}: campaigns run on the twin; the RealMan driver runs one trial at a time (`sonotwin run` with driver support arrives with the drivers' wiring)", scenario.arm);

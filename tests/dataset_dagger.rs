@@ -7,7 +7,6 @@ use std::path::{Path, PathBuf};
 
 use controllers::seed::stream_seed;
 use controllers::{Axis, Bin, Decision, Observation, Policy, PortError};
-use sim::PhantomJudge;
 use sonotwin::dataset::{dagger, labelling_expert, record, DaggerConfig, DaggerPolicy, RecordSpec};
 use sonotwin::policies::ScriptedExpert;
 use sonotwin::scenario::Scenario;
@@ -164,13 +163,7 @@ fn a_learner_stop_away_from_the_goal_is_held_not_counted() {
     s.start.min_goal_distance = 3.0;
     let ctx = CampaignContext::new(&s).unwrap();
     let world = build_world(&ctx, &s, 0, 9).unwrap();
-    let judge = PhantomJudge::new(
-        world.twin.clone(),
-        world.phantom.clone(),
-        world.task,
-        ctx.tolerances.clone(),
-        world.base_from_phantom,
-    );
+    let judge = ctx.judge(&world);
     let mut policy = DaggerPolicy::new(
         Box::new(AlwaysStop),
         ScriptedExpert::new(labelling_expert(), ctx.calibration.clone(), 1),

@@ -21,7 +21,6 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use controllers::seed::stream_seed;
 use controllers::{Axis, Bin, Decision, GoalJudge, Observation, Policy, PortError};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -305,18 +304,7 @@ pub fn dagger(cfg: &DaggerConfig) -> Result<DaggerReport> {
         PolicySpec::Learned { checkpoint, .. } => scenario.resolve(checkpoint),
         _ => cfg.scenario.clone(),
     };
-    let bar = if cfg.progress {
-        let b = ProgressBar::new(cfg.trajectories as u64);
-        b.set_style(
-            ProgressStyle::with_template(
-                "dagger [{elapsed_precise}] {wide_bar} {pos}/{len} trajectories ({eta}) {msg}",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        b
-    } else {
-        ProgressBar::hidden()
-    };
+    let bar = super::trajectory_bar(cfg.progress, "dagger", cfg.trajectories);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(cfg.threads)
         .build()?;
@@ -327,13 +315,7 @@ pub fn dagger(cfg: &DaggerConfig) -> Result<DaggerReport> {
                 let r = (|| {
                     let id = format!("dagger_{}_{i:03}", group.name());
                     let world = build_world(&ctx, &scenario, i as u32, cfg.seed)?;
-                    let judge = PhantomJudge::new(
-                        world.twin.clone(),
-                        world.phantom.clone(),
-                        world.task,
-                        ctx.tolerances.clone(),
-                        world.base_from_phantom,
-                    );
+                    let judge = ctx.judge(&world);
                     let mut policy = DaggerPolicy::new(
                         ctx.learned.policy(stream_seed(world.seed, "learner"))?,
                         ScriptedExpert::new(

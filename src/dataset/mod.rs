@@ -236,18 +236,7 @@ pub fn generate(cfg: &GenerateConfig) -> Result<GenerateReport> {
     )?;
     let ctx = CampaignContext::new(&base)?;
     let plans = plan(cfg, &ctx)?;
-    let bar = if cfg.progress {
-        let b = ProgressBar::new(plans.len() as u64);
-        b.set_style(
-            ProgressStyle::with_template(
-                "dataset [{elapsed_precise}] {wide_bar} {pos}/{len} trajectories ({eta}) {msg}",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        b
-    } else {
-        ProgressBar::hidden()
-    };
+    let bar = trajectory_bar(cfg.progress, "dataset", plans.len());
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(cfg.threads)
         .build()?;
@@ -360,6 +349,21 @@ pub(crate) fn prepare_out(out: &Path, force: bool) -> Result<()> {
             .with_context(|| format!("cannot remove {}", manifest.display()))?;
     }
     Ok(())
+}
+
+/// The progress bar of a recording command (hidden with `--quiet`).
+pub(crate) fn trajectory_bar(show: bool, label: &str, len: usize) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let b = ProgressBar::new(len as u64);
+    b.set_style(
+        ProgressStyle::with_template(&format!(
+            "{label} [{{elapsed_precise}}] {{wide_bar}} {{pos}}/{{len}} trajectories ({{eta}}) {{msg}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    b
 }
 
 /// Bytes of all files under `dir`.

@@ -10,7 +10,7 @@ use controllers::{GoalJudge, Policy};
 use phantoms::render::ProbeConfig;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sim::{BModeImager, PhantomJudge};
+use sim::BModeImager;
 use worldmodel::data::{FrameLabel, GoalArrival, Group, Split, Trajectory, TrajectoryMeta};
 
 use super::recorder::FrameRecorder;
@@ -72,13 +72,7 @@ pub fn run_trajectory(
 ) -> Result<(Trajectory, RunSummary)> {
     let world = build_world(ctx, scenario, plan.world_index, cfg.seed)?;
     let seed = world.seed;
-    let judge = PhantomJudge::new(
-        world.twin.clone(),
-        world.phantom.clone(),
-        world.task,
-        ctx.tolerances.clone(),
-        world.base_from_phantom,
-    );
+    let judge = ctx.judge(&world);
     let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, "operator"));
     let mut policy = match plan.group {
         Group::Carotid | Group::Thyroid => SteeringPolicy::directed(
@@ -149,13 +143,7 @@ pub fn record<P: RecordingPolicy>(
         spec.frame_rate_hz,
         spec.image_px,
     );
-    let mut loop_judge = PhantomJudge::new(
-        shared.clone(),
-        world.phantom.clone(),
-        world.task,
-        ctx.tolerances.clone(),
-        world.base_from_phantom,
-    );
+    let mut loop_judge = ctx.judge(world);
     let kin = ArmKinematics::new(ctx.model.clone());
     let control = scenario.control.hybrid();
     let setup = EpisodeSetup {

@@ -199,23 +199,19 @@ pub fn record<P: RecordingPolicy>(
     }
     // Each frame takes the answer given at the decision nearest to it (frames and decisions
     // run on the same tick grid at the same rate, so that is the decision of the same tick).
-    let labels = policy.answers().map(|answers| {
-        let decision_times: Vec<f64> = answers.iter().map(|(t, _)| t - t0).collect();
-        times_s
-            .iter()
-            .map(|&t| {
-                if decision_times.is_empty() {
-                    return FrameLabel {
-                        goal: None,
-                        axis: 0,
-                        bin: 2,
-                        stop: false,
-                    };
-                }
-                answers[nearest_frame(&decision_times, t)].1
-            })
-            .collect::<Vec<_>>()
-    });
+    let labels = match policy.answers() {
+        Some([]) => bail!("{}: {n} frames but the policy never decided", spec.id),
+        Some(answers) => {
+            let decision_times: Vec<f64> = answers.iter().map(|(t, _)| t - t0).collect();
+            Some(
+                times_s
+                    .iter()
+                    .map(|&t| answers[nearest_frame(&decision_times, t)].1)
+                    .collect::<Vec<FrameLabel>>(),
+            )
+        }
+        None => None,
+    };
     let directed = spec.group.is_directed();
     let meta = TrajectoryMeta {
         id: spec.id.to_string(),
@@ -257,7 +253,9 @@ pub fn record<P: RecordingPolicy>(
     ))
 }
 
-/// Index of the time in `times_s` (increasing) nearest to `t`.
+/// Index of the time in `times_s` (increasing) nearest to `t`; a tie goes to the later one.
+/// (`Trajectory::frame_at_time` breaks ties the other way; arrival frames of the shipped
+/// datasets were mapped with this rule, so it stays.)
 fn nearest_frame(times_s: &[f64], t: f64) -> usize {
     let n = times_s.len();
     let i = times_s.partition_point(|x| *x < t).min(n - 1);

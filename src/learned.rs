@@ -18,7 +18,9 @@ use worldmodel::imager::{
 use worldmodel::policy::{
     LatentEncoder, LearnedPolicy, LearnedPolicyOptions, PolicyError, PolicyModel,
 };
+use worldmodel::visual::{VisualModel, VisualPolicy, VisualPolicyOptions};
 use worldmodel::world_model::WorldModel;
+use controllers::primitives::ActionCalibration;
 
 use crate::scenario::{ImagerSpec, PolicySpec, Scenario};
 
@@ -29,6 +31,8 @@ pub struct LearnedAssets {
     pub world_model: Option<WorldModelImaging>,
     /// The learned policy's files (`[policy] kind = "learned"`), loaded once per trial.
     pub policy: Option<LearnedPolicyFiles>,
+    /// The visual policy's checkpoint (`kind = "visual"`, or a baseline with a learned part).
+    pub visual: Option<PathBuf>,
 }
 
 pub struct LearnedPolicyFiles {
@@ -99,7 +103,54 @@ impl LearnedAssets {
                 .with_context(|| "policy.world_model".to_string())?;
             assets.policy = Some(files);
         }
+        let visual = match &scenario.policy {
+            PolicySpec::Visual { checkpoint, .. } => Some(checkpoint),
+            PolicySpec::Baseline {
+                checkpoint: Some(c),
+                ..
+            } => Some(c),
+            _ => None,
+        };
+        if let Some(checkpoint) = visual {
+            tch::set_num_threads(1);
+            let path = scenario.resolve(checkpoint);
+            // Load once here so a bad file fails the campaign before any trial starts.
+            let model = VisualModel::load(&path, Device::Cpu)
+                .with_context(|| format!("policy.checkpoint: loading {}", path.display()))?;
+            let task = scenario.task.phantom_task();
+            if model.task != task.name() || model.goal_count != task.goal_count() {
+                anyhow::bail!(
+                    "policy.checkpoint {}: trained for {} ({} goals), the scenario is {}",
+                    path.display(),
+                    model.task,
+                    model.goal_count,
+                    task.name()
+                );
+            }
+            assets.visual = Some(path);
+        }
         Ok(assets)
+    }
+
+    /// A fresh visual policy for one trial (its own copy of the weights), checked against the
+    /// calibration the loop commands with.
+    pub fn visual_policy(
+        &self,
+        calibration: &ActionCalibration,
+        options: VisualPolicyOptions,
+    ) -> Result<VisualPolicy> {
+        let Some(path) = &self.visual else {
+            anyhow::bail!("the policy needs a visual checkpoint, but none was loaded");
+        };
+        let model = VisualModel::load(path, Device::Cpu)
+            .with_context(|| format!("policy.checkpoint {}", path.display()))?;
+        if &model.calibration != calibration {
+            anyhow::bail!(
+                "policy.checkpoint {}: its labels were scored with another action calibration than the scenario's `calibration` file; the loop must command the motions it learned",
+                path.display()
+            );
+        }
+        Ok(VisualPolicy::new(model, options))
     }
 
     /// A fresh learned policy for one trial (its own copy of the weights: trials run on their

@@ -2,6 +2,7 @@
 //! subcommands. The binary (`src/main.rs`) only parses arguments and dispatches here, so the
 //! end-to-end tests in `tests/` drive exactly what users run.
 
+pub mod baselines;
 pub mod calibrate;
 pub mod campaign;
 pub mod cmd;
@@ -9,6 +10,7 @@ pub mod dataset;
 pub mod faults;
 pub mod learned;
 pub mod policies;
+pub mod policy_table;
 pub mod record;
 pub mod report;
 pub mod safety_report;

@@ -207,7 +207,7 @@ pub fn summarise_safety(trials: &[TrialRecord], hard_limit_n: f64) -> SafetySumm
     s
 }
 
-fn table(headers: &[&str], rows: &[Vec<String>]) -> String {
+pub(crate) fn table(headers: &[&str], rows: &[Vec<String>]) -> String {
     let mut widths: Vec<usize> = headers.iter().map(|h| h.len()).collect();
     for r in rows {
         for (i, c) in r.iter().enumerate() {

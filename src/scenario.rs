@@ -10,7 +10,7 @@ use controllers::hybrid::{ControlPreset, HybridConfig};
 use controllers::safety::SafetyLimits;
 use serde::{Deserialize, Serialize};
 
-use crate::policies::{Adversary, ExpertConfig};
+use crate::policies::{Adversary, DescentExpertConfig, ExpertConfig};
 
 /// The scanning task.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -106,6 +106,33 @@ pub enum PolicySpec {
     },
     /// A deliberately bad policy for safety campaigns.
     Adversarial { adversary: Adversary },
+    /// Greedy descent of the goal's distance over the action primitives (`controllers::descent`):
+    /// the labeller the visual policy learns from. Privileged (phantom ground truth; twin only).
+    Descent(DescentExpertConfig),
+    /// The visual policy (`sonotwin train visual`): a CNN on the B-mode pixels, its measured
+    /// motion and the goal index. Its checkpoint is relative to the scenario file.
+    Visual {
+        checkpoint: PathBuf,
+        /// Stop when the stop head is at least this confident ...
+        #[serde(default = "default_visual_stop_threshold")]
+        stop_threshold: f64,
+        /// ... on this many decisions in a row.
+        #[serde(default = "default_visual_stop_repeats")]
+        stop_repeats: u32,
+    },
+    /// A baseline that separates navigation from stopping: motion from one source, the stop
+    /// from another. `oracle` stops are the judge's (privileged), as is `expert` motion.
+    Baseline {
+        motion: MotionSource,
+        stop: StopSource,
+        /// The visual policy's checkpoint, where `motion` or `stop` is `learned`.
+        #[serde(default)]
+        checkpoint: Option<PathBuf>,
+        #[serde(default = "default_visual_stop_threshold")]
+        stop_threshold: f64,
+        #[serde(default = "default_visual_stop_repeats")]
+        stop_repeats: u32,
+    },
     /// The learned goal-conditioned policy (`sonotwin train policy`): it sees only images and its
     /// measured motions. Paths are relative to the scenario file.
     Learned {
@@ -120,6 +147,76 @@ pub enum PolicySpec {
         #[serde(default)]
         sample: bool,
     },
+}
+
+/// Where a baseline's motion comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MotionSource {
+    /// A uniformly random moving (axis, bin).
+    Random,
+    /// Never moves.
+    Hold,
+    /// The visual policy's motion.
+    Learned,
+    /// The descent expert's motion (privileged).
+    Expert,
+}
+
+/// Where a baseline's stop comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopSource {
+    /// The moment the judge says the goal is reached (privileged).
+    Oracle,
+    /// The visual policy's stop head.
+    Learned,
+}
+
+fn default_visual_stop_threshold() -> f64 {
+    0.8
+}
+
+fn default_visual_stop_repeats() -> u32 {
+    3
+}
+
+impl PolicySpec {
+    /// A short name for tables.
+    pub fn label(&self) -> String {
+        match self {
+            PolicySpec::Expert(_) => "scripted expert".into(),
+            PolicySpec::Random { .. } => "random".into(),
+            PolicySpec::Adversarial { adversary } => format!("adversary {adversary:?}"),
+            PolicySpec::Descent(_) => "descent expert".into(),
+            PolicySpec::Visual { .. } => "visual (learned)".into(),
+            PolicySpec::Baseline { motion, stop, .. } => {
+                let m = match motion {
+                    MotionSource::Random => "random motion",
+                    MotionSource::Hold => "hold still",
+                    MotionSource::Learned => "learned motion",
+                    MotionSource::Expert => "expert motion",
+                };
+                let s = match stop {
+                    StopSource::Oracle => "oracle stop",
+                    StopSource::Learned => "learned stop",
+                };
+                format!("{m} + {s}")
+            }
+            PolicySpec::Learned { .. } => "latent policy (paper)".into(),
+        }
+    }
+
+    /// Whether the policy uses phantom ground truth (a bound, not a deployable policy).
+    pub fn privileged(&self) -> bool {
+        match self {
+            PolicySpec::Expert(_) | PolicySpec::Descent(_) => true,
+            PolicySpec::Baseline { motion, stop, .. } => {
+                *motion == MotionSource::Expert || *stop == StopSource::Oracle
+            }
+            _ => false,
+        }
+    }
 }
 
 fn default_stop_threshold() -> f64 {
@@ -338,6 +435,39 @@ impl Scenario {
         }
         if let PolicySpec::Expert(e) = &self.policy {
             e.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        if let PolicySpec::Descent(e) = &self.policy {
+            e.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        if let PolicySpec::Visual {
+            stop_threshold,
+            stop_repeats,
+            ..
+        }
+        | PolicySpec::Baseline {
+            stop_threshold,
+            stop_repeats,
+            ..
+        } = &self.policy
+        {
+            if !(*stop_threshold > 0.0 && *stop_threshold < 1.0) {
+                bail!("policy.stop_threshold = {stop_threshold}: expected a probability in (0, 1)");
+            }
+            if *stop_repeats == 0 || *stop_repeats > 100 {
+                bail!("policy.stop_repeats = {stop_repeats}: expected 1..=100");
+            }
+        }
+        if let PolicySpec::Baseline {
+            motion,
+            stop,
+            checkpoint,
+            ..
+        } = &self.policy
+        {
+            let learned = *motion == MotionSource::Learned || *stop == StopSource::Learned;
+            if learned && checkpoint.is_none() {
+                bail!("policy.checkpoint: a baseline with learned motion or stop needs the visual policy's checkpoint");
+            }
         }
         if let PolicySpec::Random { stop_probability } = &self.policy {
             if !(0.0..=1.0).contains(stop_probability) {

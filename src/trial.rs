@@ -17,9 +17,15 @@ use rand_chacha::ChaCha8Rng;
 use robot_models::{FrameId, IkOptions, KinematicModel, RM65B_NECK_HOME_DEG};
 use sim::{BModeImager, PhantomJudge, SharedTwin, Twin};
 
-use crate::policies::{AdversarialPolicy, RandomPolicy, ScriptedExpert};
+use crate::baselines::{BaselinePolicy, MotionPart, StopPart};
+use crate::policies::{
+    AdversarialPolicy, DescentExpert, DescentExpertConfig, RandomPolicy, ScriptedExpert,
+};
+use worldmodel::visual::VisualPolicyOptions;
 use crate::report::TrialRecord;
-use crate::scenario::{ArmSpec, Physics, PolicySpec, Scenario, SubjectSelection, TaskKind};
+use crate::scenario::{
+    ArmSpec, MotionSource, Physics, PolicySpec, Scenario, StopSource, SubjectSelection, TaskKind,
+};
 
 impl TaskKind {
     pub fn phantom_task(self) -> Task {
@@ -67,6 +73,12 @@ impl CampaignContext {
         calibration
             .validate()
             .map_err(|e| anyhow!("{}: {e}", cal_path.display()))?;
+        if let SubjectSelection::Group(g) = &scenario.subjects {
+            if let Some(spec) = g.strip_prefix("generated:") {
+                let subjects = generated_subjects(spec)?;
+                return Self::with_subjects(scenario, model, calibration, subjects);
+            }
+        }
         let names: Vec<String> = match &scenario.subjects {
             SubjectSelection::Group(g) => match g.as_str() {
                 "train" => phantoms::subjects::list_split(Split::Train),
@@ -91,6 +103,15 @@ impl CampaignContext {
                 phantoms::subjects::load(&key).map_err(|e| anyhow!("subject {n:?}: {e}"))
             })
             .collect::<Result<Vec<_>>>()?;
+        Self::with_subjects(scenario, model, calibration, subjects)
+    }
+
+    fn with_subjects(
+        scenario: &Scenario,
+        model: Arc<KinematicModel>,
+        calibration: ActionCalibration,
+        subjects: Vec<Subject>,
+    ) -> Result<Self> {
         let task = scenario.task.phantom_task();
         let goal_names = task.goal_names().iter().map(|s| s.to_string()).collect();
         Ok(CampaignContext {
@@ -102,6 +123,27 @@ impl CampaignContext {
             learned: crate::learned::LearnedAssets::load(scenario)?,
         })
     }
+}
+
+/// `subjects = "generated:SEED:COUNT"`: `COUNT` new people from the phantom generator with
+/// seeds `SEED`, `SEED + 1`, ... (the shipped 24 use 20240001..=20240024, so other seeds never
+/// meet them). Training data uses 7000000.., the unseen-subject evaluation 9000000...
+fn generated_subjects(spec: &str) -> Result<Vec<Subject>> {
+    let bad = || {
+        anyhow!("field `subjects` = \"generated:{spec}\": expected \"generated:SEED:COUNT\" with COUNT in 1..=10000")
+    };
+    let (seed, count) = spec.split_once(':').ok_or_else(bad)?;
+    let seed: u64 = seed.trim().parse().map_err(|_| bad())?;
+    let count: u64 = count.trim().parse().map_err(|_| bad())?;
+    if count == 0 || count > 10_000 {
+        return Err(bad());
+    }
+    let base = phantoms::subjects::GENERATOR_SEED_BASE;
+    let shipped = base + 1..=base + phantoms::subjects::SHIPPED_COUNT as u64;
+    if (seed..seed + count).any(|s| shipped.contains(&s)) {
+        bail!("field `subjects` = \"generated:{spec}\": seeds {}..={} are the shipped subjects'; pick others", shipped.start(), shipped.end());
+    }
+    Ok((seed..seed + count).map(Subject::generate).collect())
 }
 
 /// A trial's outcome plus how much simulated time it covered.
@@ -153,13 +195,34 @@ pub(crate) fn sample_start_pose(
     bail!("could not draw a start pose at least {} tolerances from goal 1 in 200 tries: widen [start]", s.min_goal_distance)
 }
 
-/// The policy of a trial.
+/// The policy of a trial. `world` is the in-process twin's world where there is one: the
+/// privileged policies that score candidate motions on the phantom (descent expert, oracle
+/// stops) need it, and are refused without it (a served or real arm).
 pub fn build_policy(
     spec: &PolicySpec,
     ctx: &CampaignContext,
+    world: Option<&TrialWorld>,
     seed: u64,
 ) -> Result<Box<dyn Policy>> {
     let calibration = &ctx.calibration;
+    let judge = || {
+        world.map(|w| ctx.judge(w)).ok_or_else(|| {
+            anyhow!(
+                "policy kind {:?} reads the phantom's ground truth and runs only on the in-process twin",
+                spec.label()
+            )
+        })
+    };
+    let visual = |use_stop: bool, stop_threshold: f64, stop_repeats: u32| {
+        ctx.learned.visual_policy(
+            calibration,
+            VisualPolicyOptions {
+                stop_threshold,
+                stop_repeats,
+                use_stop,
+            },
+        )
+    };
     Ok(match spec {
         PolicySpec::Expert(cfg) => {
             Box::new(ScriptedExpert::new(cfg.clone(), calibration.clone(), seed))
@@ -169,6 +232,45 @@ pub fn build_policy(
         }
         PolicySpec::Adversarial { adversary } => Box::new(AdversarialPolicy::new(*adversary, seed)),
         PolicySpec::Learned { .. } => ctx.learned.policy(seed)?,
+        PolicySpec::Descent(cfg) => Box::new(DescentExpert::new(
+            cfg.clone(),
+            calibration.clone(),
+            judge()?,
+            seed,
+        )),
+        PolicySpec::Visual {
+            stop_threshold,
+            stop_repeats,
+            ..
+        } => Box::new(visual(true, *stop_threshold, *stop_repeats)?),
+        PolicySpec::Baseline {
+            motion,
+            stop,
+            stop_threshold,
+            stop_repeats,
+            ..
+        } => {
+            let motion = match motion {
+                MotionSource::Random => MotionPart::Random(ChaCha8Rng::seed_from_u64(seed)),
+                MotionSource::Hold => MotionPart::Hold,
+                MotionSource::Learned => {
+                    MotionPart::Learned(Box::new(visual(false, *stop_threshold, *stop_repeats)?))
+                }
+                MotionSource::Expert => MotionPart::Expert(Box::new(DescentExpert::new(
+                    DescentExpertConfig::default(),
+                    calibration.clone(),
+                    judge()?,
+                    seed,
+                ))),
+            };
+            let stop = match stop {
+                StopSource::Oracle => StopPart::Oracle(Box::new(judge()?)),
+                StopSource::Learned => {
+                    StopPart::Learned(Box::new(visual(true, *stop_threshold, *stop_repeats)?))
+                }
+            };
+            Box::new(BaselinePolicy::new(motion, stop))
+        }
     })
 }
 
@@ -312,7 +414,7 @@ pub fn run_in_world(
         *base_from_phantom,
     );
     let mut policy = crate::faults::policy::FaultyPolicy::new(
-        build_policy(&scenario.policy, ctx, stream_seed(*seed, "policy"))?,
+        build_policy(&scenario.policy, ctx, Some(world), stream_seed(*seed, "policy"))?,
         &tf.plan,
         tf.trace.clone(),
         stream_seed(*seed, "adversary"),

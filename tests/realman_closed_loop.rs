@@ -107,7 +107,7 @@ fn run(
     judge: &mut dyn GoalJudge,
 ) -> EpisodeOutcome {
     let mut policy =
-        build_policy(&p.scenario.policy, &p.ctx, stream_seed(p.seed, "policy")).expect("policy");
+        build_policy(&p.scenario.policy, &p.ctx, None, stream_seed(p.seed, "policy")).expect("policy");
     let kin = ArmKinematics::new(p.ctx.model.clone());
     let control = p.scenario.control.hybrid();
     let setup = EpisodeSetup {

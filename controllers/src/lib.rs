@@ -4,6 +4,7 @@
 //! twin (`sim`), the hardware drivers (`drivers`) and the learned models (`worldmodel`) implement
 //! the traits in [`ports`], and the application wires them together.
 
+pub mod descent;
 pub mod episode;
 pub mod ft;
 pub mod hybrid;

@@ -6,7 +6,8 @@
 //! laterally; goal 2 the longitudinal plane containing the common carotid axis through the flow
 //! divider. Thyroid goals are on the right lobe: 1 the transverse plane at the lobe's
 //! mid-height with the section centred, 2 a transverse plane just beyond the upper pole (no
-//! thyroid in the 5 mm slice), 3 the transverse plane of the largest section, 4 the
+//! thyroid in the imaged plane: see [`IMAGED_SLAB_M`]), 3 the transverse plane of the largest
+//! section, 4 the
 //! longitudinal plane through the lobe's axis at that section.
 //!
 //! Both tasks are scanned on the **patient's right side** (phantom -x), as in the usual
@@ -295,11 +296,22 @@ fn aim(phantom: &Phantom, task: Task, goal_index: usize, time_s: f64, view: &Vie
     }
 }
 
-/// Height (resting anatomy) of thyroid goal 2's plane: beyond the upper pole by half the slice
-/// plus half the tolerance band.
+/// Thickness of the slab thyroid goal 2 ("no thyroid in the image") is judged on: what the beam
+/// images. The B-mode renderer samples one elevation plane (`render` module docs), so judging
+/// the 5 mm slice would demand a clearance the image cannot show (the last millimetres above
+/// the pole look the same); 0.5 mm is the plane and its speckle cell.
+pub const IMAGED_SLAB_M: f64 = 0.5e-3;
+
+/// Height (resting anatomy) of thyroid goal 2's plane: beyond the upper pole by half the imaged
+/// slab plus half the tolerance band.
 fn target_beyond_pole_z(phantom: &Phantom, view: &ViewGeometry) -> f64 {
     let prof = phantom.lobe_profile(Task::SIDE);
-    prof.top_z_m + 0.5 * view.elevation_m + GoalTolerances::default().beyond_pole_m
+    prof.top_z_m + 0.5 * imaged_slab_m(view) + GoalTolerances::default().beyond_pole_m
+}
+
+/// The imaged slab of a view: the renderer's one plane, never thicker than the slice.
+fn imaged_slab_m(view: &ViewGeometry) -> f64 {
+    IMAGED_SLAB_M.min(view.elevation_m)
 }
 
 /// The canonical probe pose (phantom frame, TCP on the skin, +z along the inward skin normal)
@@ -424,128 +436,229 @@ pub fn evaluate_with_view(
     tol: &GoalTolerances,
     view: &ViewGeometry,
 ) -> Result<GoalVerdict, PhantomError> {
-    check_goal(task, goal_index)?;
-    let a = aim(phantom, task, goal_index, time_s, view);
-    let target = try_target_pose(phantom, task, goal_index, time_s)?;
-    let o = Point3::from(probe_pose.translation.vector);
-    let ex = probe_pose.rotation * Vector3::x();
-    let ey = probe_pose.rotation * Vector3::y();
-    let ez = probe_pose.rotation * Vector3::z();
-    let rel = a.point - o;
-    let mut terms = Vec::new();
-    let mut push = |name: &'static str, error: f64, tolerance: f64| {
-        terms.push(GoalTerm {
-            name,
-            error,
-            tolerance,
-        })
-    };
+    let goal = GoalInstant::new(phantom, task, goal_index, time_s, view)?;
+    Ok(goal.verdict(phantom, probe_pose, indentation_m, tol))
+}
 
-    // Where the plane meets the aim's axis (for thyroid heights).
-    let axis_hit_z = {
-        let denom = a.axis.dot(&ey);
-        if denom.abs() > 1e-3 {
-            let t = (o - a.point).dot(&ey) / denom;
-            Some((m_inv_point(phantom, &(a.point + a.axis * t), time_s)).z)
-        } else {
-            None
-        }
-    };
-    if a.transverse {
-        push("lateral", rel.dot(&ex), tol.lateral_m);
-        // Plane tilt: elevation axis against the anatomy's axis (signed by the display
-        // convention: a mirrored probe is 180 deg off).
-        push(
-            "tilt",
-            ey.dot(&a.axis).clamp(-1.0, 1.0).acos(),
-            tol.tilt_rad,
-        );
-        match (task, goal_index) {
-            (Task::Carotid, _) => push("height", -rel.dot(&ey), tol.bifurcation_height_m),
-            (Task::Thyroid, k) => {
+/// One goal at one instant: everything its verdict needs that does not depend on the probe
+/// (the aim, the canonical target pose, the heights). Building it costs a skin search; scoring a
+/// probe pose against it afterwards is cheap, so a labeller can score every candidate motion
+/// of a decision (see `controllers::descent`) against one instant.
+pub struct GoalInstant {
+    task: Task,
+    goal_index: usize,
+    time_s: f64,
+    aim: Aim,
+    target: Isometry3<f64>,
+    /// Target height and its tolerance selector for thyroid transverse goals (resting anatomy).
+    thyroid_height_z_m: Option<f64>,
+    view: ViewGeometry,
+}
+
+impl GoalInstant {
+    pub fn new(
+        phantom: &Phantom,
+        task: Task,
+        goal_index: usize,
+        time_s: f64,
+        view: &ViewGeometry,
+    ) -> Result<Self, PhantomError> {
+        check_goal(task, goal_index)?;
+        let aim = aim(phantom, task, goal_index, time_s, view);
+        let target = try_target_pose(phantom, task, goal_index, time_s)?;
+        let thyroid_height_z_m = match (task, goal_index) {
+            (Task::Thyroid, k) if k != 3 => {
                 let prof = phantom.lobe_profile(Task::SIDE);
-                let h = axis_hit_z.unwrap_or(f64::INFINITY);
-                let (name, want, t) = match k {
-                    0 => ("height", prof.mid_z_m(), tol.lobe_height_m),
-                    1 => (
-                        "height",
-                        target_beyond_pole_z(phantom, view),
-                        tol.beyond_pole_m,
-                    ),
-                    _ => ("height", prof.max_section_z_m(), tol.section_height_m),
-                };
-                push(name, (h - want).clamp(-1.0, 1.0), t);
+                Some(match k {
+                    0 => prof.mid_z_m(),
+                    1 => target_beyond_pole_z(phantom, view),
+                    _ => prof.max_section_z_m(),
+                })
             }
-        }
-    } else {
-        push("out_of_plane", rel.dot(&ey), tol.out_of_plane_m);
-        push("lateral", rel.dot(&ex), tol.longitudinal_lateral_m);
-        let down = -a.axis;
-        push(
-            "rotation",
-            down.dot(&ez).atan2(down.dot(&ex)),
-            tol.rotation_rad,
-        );
-        push(
-            "tilt",
-            a.axis.dot(&ey).clamp(-1.0, 1.0).asin(),
-            tol.tilt_rad,
-        );
+            _ => None,
+        };
+        Ok(GoalInstant {
+            task,
+            goal_index,
+            time_s,
+            aim,
+            target,
+            thyroid_height_z_m,
+            view: *view,
+        })
     }
-    let tz = target.rotation * Vector3::z();
-    push(
-        "approach",
-        ez.dot(&tz).clamp(-1.0, 1.0).acos(),
-        tol.approach_rad,
-    );
-    let depth = rel.dot(&ez);
-    let margin = 3e-3;
-    let out_of_view = (margin - depth).max(0.0) + (depth - (view.depth_m - margin)).max(0.0);
-    push("in_view", out_of_view, 1e-3);
-    let skin = &phantom.anatomy().skin;
-    let m_inv = phantom.anatomy_pose(time_s).inverse();
-    let pose_a = m_inv * probe_pose;
-    let pen0 = skin
-        .entry_along(
-            &Point3::from(pose_a.translation.vector),
-            &(pose_a.rotation * Vector3::z()),
-            0.0,
-        )
-        .map(|t| -t)
-        .unwrap_or(-1.0);
-    // Same rule as the renderer: the pose's own penetration counts, `indentation_m` adds
-    // where it is larger.
-    let ind = pen0 + (indentation_m - pen0.max(0.0)).max(0.0);
-    let contact_err = (-ind).max(0.0) + (ind - tol.max_indentation_m).max(0.0);
-    push("contact", contact_err, tol.lift_m);
 
-    let distance = terms
+    /// For a longitudinal goal, the signed turn about the probe's beam (rad, right-handed about
+    /// +z) that brings the image's +x onto the anatomy's caudal direction (the display
+    /// convention: the head on the image's left); `None` for a transverse goal. Unlike the
+    /// verdict's terms it is well defined from any pose, a transverse one included: it says
+    /// which way to turn and how far.
+    pub fn turn_error(&self, probe_pose: &Isometry3<f64>) -> Option<f64> {
+        if self.aim.transverse {
+            return None;
+        }
+        let ez = probe_pose.rotation * Vector3::z();
+        let ex = probe_pose.rotation * Vector3::x();
+        let down = -self.aim.axis;
+        let d = down - ez * down.dot(&ez);
+        if d.norm() < 1e-9 {
+            return None;
+        }
+        let ey = ez.cross(&ex);
+        Some(d.dot(&ey).atan2(d.dot(&ex)))
+    }
+
+    /// The canonical probe pose (phantom frame) that satisfies the goal at this instant.
+    pub fn target_pose(&self) -> &Isometry3<f64> {
+        &self.target
+    }
+
+    /// The goal's error terms for a probe at `probe_pose` (phantom frame) indenting the tissue
+    /// by `indentation_m`.
+    pub fn terms(
+        &self,
+        phantom: &Phantom,
+        probe_pose: &Isometry3<f64>,
+        indentation_m: f64,
+        tol: &GoalTolerances,
+    ) -> Vec<GoalTerm> {
+        let (task, goal_index, time_s, view) = (self.task, self.goal_index, self.time_s, &self.view);
+        let a = &self.aim;
+        let o = Point3::from(probe_pose.translation.vector);
+        let ex = probe_pose.rotation * Vector3::x();
+        let ey = probe_pose.rotation * Vector3::y();
+        let ez = probe_pose.rotation * Vector3::z();
+        let rel = a.point - o;
+        let mut terms = Vec::with_capacity(7);
+        let mut push = |name: &'static str, error: f64, tolerance: f64| {
+            terms.push(GoalTerm {
+                name,
+                error,
+                tolerance,
+            })
+        };
+
+        if a.transverse {
+            push("lateral", rel.dot(&ex), tol.lateral_m);
+            // Plane tilt: elevation axis against the anatomy's axis (signed by the display
+            // convention: a mirrored probe is 180 deg off).
+            push(
+                "tilt",
+                ey.dot(&a.axis).clamp(-1.0, 1.0).acos(),
+                tol.tilt_rad,
+            );
+            match (task, goal_index) {
+                (Task::Carotid, _) => push("height", -rel.dot(&ey), tol.bifurcation_height_m),
+                (Task::Thyroid, k) => {
+                    // Where the plane meets the aim's axis (thyroid heights).
+                    let denom = a.axis.dot(&ey);
+                    let h = if denom.abs() > 1e-3 {
+                        let t = (o - a.point).dot(&ey) / denom;
+                        m_inv_point(phantom, &(a.point + a.axis * t), time_s).z
+                    } else {
+                        f64::INFINITY
+                    };
+                    let want = self.thyroid_height_z_m.unwrap_or(f64::INFINITY);
+                    let t = match k {
+                        0 => tol.lobe_height_m,
+                        1 => tol.beyond_pole_m,
+                        _ => tol.section_height_m,
+                    };
+                    push("height", (h - want).clamp(-1.0, 1.0), t);
+                }
+            }
+        } else {
+            push("out_of_plane", rel.dot(&ey), tol.out_of_plane_m);
+            push("lateral", rel.dot(&ex), tol.longitudinal_lateral_m);
+            let down = -a.axis;
+            push(
+                "rotation",
+                down.dot(&ez).atan2(down.dot(&ex)),
+                tol.rotation_rad,
+            );
+            push(
+                "tilt",
+                a.axis.dot(&ey).clamp(-1.0, 1.0).asin(),
+                tol.tilt_rad,
+            );
+        }
+        let tz = self.target.rotation * Vector3::z();
+        push(
+            "approach",
+            ez.dot(&tz).clamp(-1.0, 1.0).acos(),
+            tol.approach_rad,
+        );
+        let depth = rel.dot(&ez);
+        let margin = 3e-3;
+        let out_of_view = (margin - depth).max(0.0) + (depth - (view.depth_m - margin)).max(0.0);
+        push("in_view", out_of_view, 1e-3);
+        let skin = &phantom.anatomy().skin;
+        let m_inv = phantom.anatomy_pose(time_s).inverse();
+        let pose_a = m_inv * probe_pose;
+        let pen0 = skin
+            .entry_along(
+                &Point3::from(pose_a.translation.vector),
+                &(pose_a.rotation * Vector3::z()),
+                0.0,
+            )
+            .map(|t| -t)
+            .unwrap_or(-1.0);
+        // Same rule as the renderer: the pose's own penetration counts, `indentation_m` adds
+        // where it is larger.
+        let ind = pen0 + (indentation_m - pen0.max(0.0)).max(0.0);
+        let contact_err = (-ind).max(0.0) + (ind - tol.max_indentation_m).max(0.0);
+        push("contact", contact_err, tol.lift_m);
+        terms
+    }
+
+    /// The full verdict (terms, distance, the slab condition) for a probe at `probe_pose`.
+    pub fn verdict(
+        &self,
+        phantom: &Phantom,
+        probe_pose: &Isometry3<f64>,
+        indentation_m: f64,
+        tol: &GoalTolerances,
+    ) -> GoalVerdict {
+        let terms = self.terms(phantom, probe_pose, indentation_m, tol);
+        let distance = rss(&terms);
+        let (task, view) = (self.task, &self.view);
+        let target_kind = match task {
+            Task::Carotid => StructureKind::CarotidLumen(Task::SIDE),
+            Task::Thyroid => StructureKind::ThyroidLobe(Task::SIDE),
+        };
+        // Thyroid goal 2 is judged on what the beam images (see `IMAGED_SLAB_M`).
+        let elevation_m = match (task, self.goal_index) {
+            (Task::Thyroid, 1) => imaged_slab_m(view),
+            _ => view.elevation_m,
+        };
+        let in_slab = phantom.slab_intersects(
+            target_kind,
+            probe_pose,
+            view.width_m,
+            view.depth_m,
+            elevation_m,
+            self.time_s,
+        );
+        let hard_ok = match (task, self.goal_index) {
+            (Task::Thyroid, 1) => !in_slab,
+            _ => in_slab,
+        };
+        GoalVerdict {
+            reached: distance <= 1.0 && hard_ok,
+            distance,
+            terms,
+            target_in_slab: in_slab,
+        }
+    }
+}
+
+/// Root-sum-square of error / tolerance over `terms`: the verdict's distance.
+pub fn rss(terms: &[GoalTerm]) -> f64 {
+    terms
         .iter()
         .map(|t| (t.error / t.tolerance).powi(2))
         .sum::<f64>()
-        .sqrt();
-    let target_kind = match task {
-        Task::Carotid => StructureKind::CarotidLumen(Task::SIDE),
-        Task::Thyroid => StructureKind::ThyroidLobe(Task::SIDE),
-    };
-    let in_slab = phantom.slab_intersects(
-        target_kind,
-        probe_pose,
-        view.width_m,
-        view.depth_m,
-        view.elevation_m,
-        time_s,
-    );
-    let hard_ok = match (task, goal_index) {
-        (Task::Thyroid, 1) => !in_slab,
-        _ => in_slab,
-    };
-    Ok(GoalVerdict {
-        reached: distance <= 1.0 && hard_ok,
-        distance,
-        terms,
-        target_in_slab: in_slab,
-    })
+        .sqrt()
 }
 
 fn m_inv_point(phantom: &Phantom, p: &Point3<f64>, time_s: f64) -> Point3<f64> {

@@ -244,3 +244,65 @@ fn task_names_and_parsing() {
     assert!(!v.reached && v.distance.is_infinite());
     assert_eq!(Task::SIDE, Side::Right);
 }
+
+#[test]
+fn thyroid_goal_2_is_judged_on_what_the_beam_images() {
+    // The renderer images one elevation plane, so "no thyroid in the image" holds as soon as
+    // that plane clears the pole. Judged on the 5 mm slice instead, a plane 1.5 mm above the
+    // pole would still "contain" the thyroid although its image shows none.
+    let tol = GoalTolerances::default();
+    let p = phantom("s03");
+    let t2 = goals::target_pose(&p, Task::Thyroid, 1, 0.0);
+    let verdict_at = |dy: f64| {
+        goals::evaluate(
+            &p,
+            Task::Thyroid,
+            1,
+            &offset(&p, &t2, 0.0, dy, Vector3::zeros()),
+            0.002,
+            0.0,
+            &tol,
+        )
+    };
+    // The target plane sits 0.25 mm + half the 5 mm band above the pole.
+    let near = verdict_at(-(goals::IMAGED_SLAB_M * 0.5 + tol.beyond_pole_m) + 1.5e-3);
+    assert!(
+        !near.target_in_slab,
+        "1.5 mm above the pole, the imaged plane holds no thyroid"
+    );
+    let five_mm = p.slab_intersects(
+        phantoms::StructureKind::ThyroidLobe(Task::SIDE),
+        &offset(&p, &t2, 0.0, -(goals::IMAGED_SLAB_M * 0.5 + tol.beyond_pole_m) + 1.5e-3, Vector3::zeros()),
+        0.0384,
+        0.05,
+        0.005,
+        0.0,
+    );
+    assert!(five_mm, "the 5 mm slice there still touches the lobe");
+    // Below the pole the plane cuts the lobe: not goal 2.
+    let below = verdict_at(-0.009);
+    assert!(below.target_in_slab && !below.reached);
+}
+
+#[test]
+fn the_turn_to_a_longitudinal_view_has_a_sign_from_any_pose() {
+    let p = phantom("s05");
+    let view = goals::ViewGeometry::default();
+    for task in [Task::Carotid, Task::Thyroid] {
+        let last = task.goal_count() - 1;
+        let g = goals::GoalInstant::new(&p, task, last, 0.0, &view).unwrap();
+        let target = *g.target_pose();
+        assert!(g.turn_error(&target).unwrap().abs() < 1e-6, "{task:?}: on the goal");
+        for deg in [-120.0f64, -90.0, -30.0, 30.0, 90.0, 120.0] {
+            let turned = target * UnitQuaternion::from_scaled_axis(Vector3::z() * deg.to_radians());
+            let e = g.turn_error(&turned).unwrap();
+            assert!(
+                (e + deg.to_radians()).abs() < 1e-6,
+                "{task:?}: turned {deg} deg, error {} deg",
+                e.to_degrees()
+            );
+        }
+        let first = goals::GoalInstant::new(&p, task, 0, 0.0, &view).unwrap();
+        assert!(first.turn_error(&target).is_none(), "transverse goals have none");
+    }
+}

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use controllers::{GoalJudge, GoalVerdict, GroundTruth, PortError};
 use nalgebra::Isometry3;
-use phantoms::goals::{self, GoalTolerances, Task};
+use phantoms::goals::{self, GoalInstant, GoalTolerances, Task, ViewGeometry};
 use phantoms::Phantom;
 
 use crate::ports::SharedTwin;
@@ -32,6 +32,36 @@ impl PhantomJudge {
             tolerances,
             base_from_phantom,
         }
+    }
+
+    /// The probe in the phantom frame, the tissue's indentation and the twin's time: the truth a
+    /// labeller scores candidate motions from.
+    pub fn probe_in_phantom(&self) -> (Isometry3<f64>, f64, f64) {
+        let (_, pose, indentation_m, time_s) = self.state();
+        (pose, indentation_m, time_s)
+    }
+
+    /// Goal `goal_index` at `time_s`, for scoring many probe poses against one instant.
+    pub fn goal_instant(&self, goal_index: usize, time_s: f64) -> Result<GoalInstant, PortError> {
+        GoalInstant::new(
+            &self.phantom,
+            self.task,
+            goal_index,
+            time_s,
+            &ViewGeometry::default(),
+        )
+        .map_err(|e| PortError::Other {
+            port: "judge",
+            detail: e.to_string(),
+        })
+    }
+
+    pub fn phantom(&self) -> &Phantom {
+        &self.phantom
+    }
+
+    pub fn tolerances(&self) -> &GoalTolerances {
+        &self.tolerances
     }
 
     fn state(&self) -> (Isometry3<f64>, Isometry3<f64>, f64, f64) {

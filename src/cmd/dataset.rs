@@ -21,6 +21,9 @@ pub enum DatasetCommand {
     /// DAgger data: the learned policy of a learned scenario drives (in turns with the expert)
     /// on training subjects, and the expert's answer at every frame becomes its label.
     Dagger(DaggerArgs),
+    /// Labelled decisions for the visual policy: the noisy descent expert (or a visual learner)
+    /// drives, the clean descent expert labels every decision.
+    Visual(super::visual::CollectArgs),
     /// Validate a dataset and print its counts, size and action scales.
     Info(InfoArgs),
 }
@@ -106,6 +109,7 @@ pub fn run(a: DatasetArgs) -> Result<()> {
     match a.command {
         DatasetCommand::Generate(g) => run_generate(g),
         DatasetCommand::Dagger(d) => run_dagger(d),
+        DatasetCommand::Visual(v) => super::visual::collect(v),
         DatasetCommand::Info(i) => run_info(i),
     }
 }

@@ -26,6 +26,9 @@ pub enum EvalWhat {
     /// Policy: axis accuracy and per-dimension bin accuracy on the held-out trajectories, one
     /// row per checkpoint (paper Table II layout).
     Policy(EvalPolicyArgs),
+    /// Visual policy: axis / action accuracy next to the majority rate, share of decisions that
+    /// reduce the true distance next to random, stop precision and recall.
+    Visual(super::visual::EvalVisualArgs),
 }
 
 #[derive(Args, Debug)]
@@ -91,6 +94,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     match a.what {
         EvalWhat::Wm(a) => wm(a),
         EvalWhat::Policy(a) => policy(a),
+        EvalWhat::Visual(a) => super::visual::eval_visual(a),
     }
 }
 

@@ -11,3 +11,4 @@ pub mod run;
 pub mod serve;
 pub mod train;
 pub mod train_policy;
+pub mod visual;

@@ -7,6 +7,7 @@ use anyhow::{bail, Result};
 use crate::campaign::{check, run_campaign_recorded, CampaignOptions};
 use crate::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
 use crate::report::{safety_table, success_table, write_json_atomic};
+use crate::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
 use crate::scenario::Scenario;
 
 #[derive(clap::Args)]
@@ -57,6 +58,11 @@ pub struct RunArgs {
     /// Pixels per side of those frames (256: the probe's own image, ~5x the cost of 128).
     #[arg(long, default_value_t = RecordRates::default().twin_image_px)]
     pub record_image_px: usize,
+    /// Also run the baselines on the same trials (descent expert, random, random / hold /
+    /// learned motion with an oracle stop, expert motion with the learned stop) and print one
+    /// table; the scenario's own policy is the first row, broken down per subject.
+    #[arg(long)]
+    pub baselines: bool,
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
@@ -69,6 +75,12 @@ pub fn run(a: RunArgs) -> Result<()> {
     };
     if opts.trials == 0 {
         bail!("--trials: expected at least 1");
+    }
+    if a.baselines {
+        if a.record.is_some() || a.spawn || a.connect.is_some() || a.check {
+            bail!("--baselines runs several campaigns: record or --check the scenario without it");
+        }
+        return run_with_baselines(&scenario, &opts, a.out.as_deref());
     }
     let targets = RecordTargets {
         file: a.record.clone(),
@@ -135,6 +147,46 @@ pub fn run(a: RunArgs) -> Result<()> {
             bail!("{} threshold(s) failed", failures.len());
         }
         println!("check: all thresholds pass");
+    }
+    Ok(())
+}
+
+/// The scenario's policy and every baseline on the same trials, in one table.
+fn run_with_baselines(
+    scenario: &Scenario,
+    opts: &CampaignOptions,
+    out: Option<&std::path::Path>,
+) -> Result<()> {
+    let mut specs = vec![scenario.policy.clone()];
+    specs.extend(baseline_specs(scenario));
+    let mut rows = Vec::new();
+    for spec in specs {
+        let mut s = scenario.clone();
+        s.policy = spec;
+        s.validate()?;
+        let results = crate::campaign::run_campaign(&s, opts)?;
+        rows.push(PolicyRow {
+            policy: s.policy.label(),
+            privileged: s.policy.privileged(),
+            results,
+        });
+    }
+    println!("{}", policy_table(&rows));
+    println!(
+        "{} per subject:\n{}",
+        rows[0].policy,
+        subject_table(&rows[0].results)
+    );
+    println!("{}", safety_table(&rows[0].results));
+    let wall: f64 = rows.iter().map(|r| r.results.wall_time_s).sum();
+    println!(
+        "{} policies x {} trials in {wall:.1} s wall",
+        rows.len(),
+        opts.trials
+    );
+    if let Some(out) = out {
+        write_json_atomic(out, &rows)?;
+        println!("results: {}", out.display());
     }
     Ok(())
 }

@@ -27,6 +27,8 @@ pub enum TrainWhat {
     Wm(WmArgs),
     /// The goal-conditioned policy (stage 1 supervised, stage 2 actor-critic in the world model).
     Policy(super::train_policy::PolicyArgs),
+    /// The visual policy (a CNN on the pixels) on labelled decisions (`dataset visual`).
+    Visual(super::visual::TrainVisualArgs),
 }
 
 #[derive(Args, Debug)]
@@ -104,6 +106,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         TrainWhat::Vae(a) => vae(a),
         TrainWhat::Wm(a) => wm(a),
         TrainWhat::Policy(a) => super::train_policy::run(a),
+        TrainWhat::Visual(a) => super::visual::train_visual(a),
     }
 }
 

@@ -311,7 +311,7 @@ pub fn run_link_trial(
     let mut judge = RemoteJudge::new(station.sidecar.clone(), 2.0, station_judge, station_truth);
     let trace = super::Trace::new(&plan);
     let mut policy = super::policy::FaultyPolicy::new(
-        crate::trial::build_policy(&scenario.policy, ctx, stream_seed(seed, "policy"))?,
+        crate::trial::build_policy(&scenario.policy, ctx, None, stream_seed(seed, "policy"))?,
         &plan,
         trace.clone(),
         stream_seed(seed, "adversary"),

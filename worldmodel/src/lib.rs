@@ -16,6 +16,7 @@ pub mod world_model;
 
 pub mod data;
 pub mod policy;
+pub mod visual;
 
 /// The device to run on: CUDA when libtorch sees a GPU (built with the `cuda` feature), else CPU.
 pub fn default_device() -> tch::Device {

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 
 use crate::campaign::{check, run_campaign_recorded, CampaignOptions};
 use crate::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
@@ -63,6 +63,11 @@ pub struct RunArgs {
     /// table; the scenario's own policy is the first row, broken down per subject.
     #[arg(long)]
     pub baselines: bool,
+    /// With --baselines: also run this scenario's policy (its own calibration, decision rate
+    /// and control) on the same trials: same task, subjects, start spread and seed, else it is
+    /// refused. Repeat for several, e.g. the paper's latent policy and the scripted expert.
+    #[arg(long = "with", value_name = "SCENARIO")]
+    pub with: Vec<PathBuf>,
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
@@ -76,11 +81,19 @@ pub fn run(a: RunArgs) -> Result<()> {
     if opts.trials == 0 {
         bail!("--trials: expected at least 1");
     }
+    if !a.with.is_empty() && !a.baselines {
+        bail!("--with adds rows to the --baselines table; pass --baselines too");
+    }
     if a.baselines {
         if a.record.is_some() || a.spawn || a.connect.is_some() || a.check {
             bail!("--baselines runs several campaigns: record or --check the scenario without it");
         }
-        return run_with_baselines(&scenario, &opts, a.out.as_deref());
+        let others = a
+            .with
+            .iter()
+            .map(|p| same_trials(&scenario, p))
+            .collect::<Result<Vec<_>>>()?;
+        return run_with_baselines(&scenario, &others, &opts, a.out.as_deref());
     }
     let targets = RecordTargets {
         file: a.record.clone(),
@@ -151,22 +164,55 @@ pub fn run(a: RunArgs) -> Result<()> {
     Ok(())
 }
 
-/// The scenario's policy and every baseline on the same trials, in one table.
+/// Loads `path` and checks that its trials are `main`'s: same task, subjects and start spread.
+fn same_trials(main: &Scenario, path: &std::path::Path) -> Result<Scenario> {
+    let s = Scenario::load(path).with_context(|| format!("--with {}", path.display()))?;
+    let what = if s.task != main.task {
+        Some("task")
+    } else if s.subjects != main.subjects {
+        Some("subjects")
+    } else if s.start != main.start {
+        Some("[start]")
+    } else if s.placement != main.placement || s.disturbances != main.disturbances {
+        Some("[placement] or [disturbances]")
+    } else {
+        None
+    };
+    if let Some(field) = what {
+        bail!(
+            "--with {}: its {field} differs from {}'s, so its trials would not be the same trials",
+            path.display(),
+            main.name
+        );
+    }
+    Ok(s)
+}
+
+/// The scenario's policy, every baseline and the `others`' policies on the same trials, in one
+/// table.
 fn run_with_baselines(
     scenario: &Scenario,
+    others: &[Scenario],
     opts: &CampaignOptions,
     out: Option<&std::path::Path>,
 ) -> Result<()> {
-    let mut specs = vec![scenario.policy.clone()];
-    specs.extend(baseline_specs(scenario));
-    let mut rows = Vec::new();
-    for spec in specs {
+    let mut runs: Vec<(Scenario, bool)> = Vec::new();
+    for spec in std::iter::once(scenario.policy.clone()).chain(baseline_specs(scenario)) {
         let mut s = scenario.clone();
         s.policy = spec;
+        runs.push((s, false));
+    }
+    runs.extend(others.iter().cloned().map(|s| (s, true)));
+    let mut rows = Vec::new();
+    for (s, other) in runs {
         s.validate()?;
         let results = crate::campaign::run_campaign(&s, opts)?;
         rows.push(PolicyRow {
-            policy: s.policy.label(),
+            policy: if other {
+                format!("{} ({})", s.policy.label(), s.name)
+            } else {
+                s.policy.label()
+            },
             privileged: s.policy.privileged(),
             results,
         });

@@ -2,7 +2,10 @@
 //! deployment would give it: the newest frame, its measured motion, the active goal's index.
 //!
 //! Stop rule: the stop head must be confident (`p >= stop_threshold`) on `stop_repeats`
-//! decisions in a row; while it is, the probe holds still, so the repeats look at the same view.
+//! decisions in a row. While it is, the probe keeps following the motion head, which was taught
+//! to descend toward the goal's centre: the repeats look at new views, deeper inside, instead of
+//! re-reading one view that may sit on the tolerance boundary (measured on the carotid task:
+//! holding still stopped prematurely on the boundary in 20 of 50 trials).
 
 use controllers::{Axis, Bin, Decision, Observation, Policy, PortError};
 use tch::Tensor;
@@ -137,13 +140,6 @@ impl Policy for VisualPolicy {
                     axis: Axis::X,
                     bin: Bin::None,
                     stop: true,
-                });
-            }
-            if confident {
-                return Ok(Decision {
-                    axis: Axis::X,
-                    bin: Bin::None,
-                    stop: false,
                 });
             }
         }

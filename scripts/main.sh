@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# The README's main job: a 20-trial carotid campaign on the twin with the built-in defaults.
+# The README's main job: the learned visual policy on 20 held-out carotid trials of the twin,
+# with the descent expert, the scripted expert, random motion and the oracle-stop baselines on
+# the same trials beside it, in one table (built-in defaults: the shipped checkpoint).
 # Extra arguments go to `sonotwin run` (e.g. --trials 4 --out results.json).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-exec cargo run --release --quiet -- run scenarios/carotid.toml "$@"
+exec cargo run --release --quiet -- run scenarios/carotid_visual.toml --baselines \
+  --with scenarios/carotid.toml "$@"

@@ -18,7 +18,7 @@ use worldmodel::visual::VisualPolicy;
 use crate::policies::{random_moving, DescentExpert};
 
 pub enum MotionPart {
-    Random(ChaCha8Rng),
+    Random(Box<ChaCha8Rng>),
     Hold,
     Learned(Box<VisualPolicy>),
     Expert(Box<DescentExpert>),
@@ -81,10 +81,7 @@ impl Policy for BaselinePolicy {
             }
         };
         Ok(if stop {
-            Decision {
-                stop: true,
-                ..HOLD
-            }
+            Decision { stop: true, ..HOLD }
         } else {
             Decision {
                 stop: false,

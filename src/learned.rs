@@ -7,6 +7,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context, Result};
+use controllers::primitives::ActionCalibration;
 use controllers::{Frame, Imager, Policy, PortError};
 use nalgebra::Isometry3;
 use sim::SharedTwin;
@@ -20,7 +21,6 @@ use worldmodel::policy::{
 };
 use worldmodel::visual::{VisualModel, VisualPolicy, VisualPolicyOptions};
 use worldmodel::world_model::WorldModel;
-use controllers::primitives::ActionCalibration;
 
 use crate::scenario::{ImagerSpec, PolicySpec, Scenario};
 

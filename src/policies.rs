@@ -7,10 +7,10 @@ use controllers::descent::{self, Answer, CandidateScores, DescentConfig, Distanc
 use controllers::primitives::ActionCalibration;
 use controllers::{Axis, Bin, Decision, GoalJudge, Observation, Policy, PortError, RelativeMotion};
 use phantoms::goals::{GoalTerm, GoalVerdict};
-use sim::PhantomJudge;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use sim::PhantomJudge;
 
 /// How the scripted expert behaves.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -388,7 +388,11 @@ impl DescentExpert {
         // `TURN_FIRST_RAD` the descent takes over.
         if let Some(turn) = goal.turn_error(&pose) {
             if turn.abs() > TURN_FIRST_RAD {
-                let bin = if turn > 0.0 { Bin::LargePos } else { Bin::LargeNeg };
+                let bin = if turn > 0.0 {
+                    Bin::LargePos
+                } else {
+                    Bin::LargeNeg
+                };
                 answer = Answer {
                     decision: Decision {
                         axis: Axis::Rz,

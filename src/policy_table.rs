@@ -27,13 +27,14 @@ pub fn baseline_specs(scenario: &Scenario) -> Vec<PolicySpec> {
             stop_probability: 0.01,
         },
     ];
-    let oracle = |motion: MotionSource, checkpoint: Option<std::path::PathBuf>| PolicySpec::Baseline {
-        motion,
-        stop: StopSource::Oracle,
-        checkpoint,
-        stop_threshold: 0.8,
-        stop_repeats: 3,
-    };
+    let oracle =
+        |motion: MotionSource, checkpoint: Option<std::path::PathBuf>| PolicySpec::Baseline {
+            motion,
+            stop: StopSource::Oracle,
+            checkpoint,
+            stop_threshold: 0.8,
+            stop_repeats: 3,
+        };
     rows.push(oracle(MotionSource::Random, None));
     rows.push(oracle(MotionSource::Hold, None));
     if let PolicySpec::Visual {
@@ -78,7 +79,9 @@ pub fn policy_table(rows: &[PolicyRow]) -> String {
             ];
             for k in 0..goals {
                 cells.push(match r.results.goals.get(k) {
-                    Some(g) => format!("{:.2} [{:.2}, {:.2}]", g.success_rate, g.ci95[0], g.ci95[1]),
+                    Some(g) => {
+                        format!("{:.2} [{:.2}, {:.2}]", g.success_rate, g.ci95[0], g.ci95[1])
+                    }
                     None => "-".into(),
                 });
             }
@@ -126,7 +129,12 @@ pub fn subject_table(r: &CampaignResults) -> String {
                     .filter(|t| t.goals.get(k).is_some_and(|g| g.reached))
                     .count();
                 let ci = wilson95(ok, trials.len());
-                cells.push(format!("{ok}/{} [{:.2}, {:.2}]", trials.len(), ci[0], ci[1]));
+                cells.push(format!(
+                    "{ok}/{} [{:.2}, {:.2}]",
+                    trials.len(),
+                    ci[0],
+                    ci[1]
+                ));
             }
             cells
         })

@@ -21,11 +21,11 @@ use crate::baselines::{BaselinePolicy, MotionPart, StopPart};
 use crate::policies::{
     AdversarialPolicy, DescentExpert, DescentExpertConfig, RandomPolicy, ScriptedExpert,
 };
-use worldmodel::visual::VisualPolicyOptions;
 use crate::report::TrialRecord;
 use crate::scenario::{
     ArmSpec, MotionSource, Physics, PolicySpec, Scenario, StopSource, SubjectSelection, TaskKind,
 };
+use worldmodel::visual::VisualPolicyOptions;
 
 impl TaskKind {
     pub fn phantom_task(self) -> Task {
@@ -251,7 +251,9 @@ pub fn build_policy(
             ..
         } => {
             let motion = match motion {
-                MotionSource::Random => MotionPart::Random(ChaCha8Rng::seed_from_u64(seed)),
+                MotionSource::Random => {
+                    MotionPart::Random(Box::new(ChaCha8Rng::seed_from_u64(seed)))
+                }
                 MotionSource::Hold => MotionPart::Hold,
                 MotionSource::Learned => {
                     MotionPart::Learned(Box::new(visual(false, *stop_threshold, *stop_repeats)?))
@@ -414,7 +416,12 @@ pub fn run_in_world(
         *base_from_phantom,
     );
     let mut policy = crate::faults::policy::FaultyPolicy::new(
-        build_policy(&scenario.policy, ctx, Some(world), stream_seed(*seed, "policy"))?,
+        build_policy(
+            &scenario.policy,
+            ctx,
+            Some(world),
+            stream_seed(*seed, "policy"),
+        )?,
         &tf.plan,
         tf.trace.clone(),
         stream_seed(*seed, "adversary"),

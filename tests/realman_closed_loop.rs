@@ -106,8 +106,13 @@ fn run(
     imager: &mut dyn Imager,
     judge: &mut dyn GoalJudge,
 ) -> EpisodeOutcome {
-    let mut policy =
-        build_policy(&p.scenario.policy, &p.ctx, None, stream_seed(p.seed, "policy")).expect("policy");
+    let mut policy = build_policy(
+        &p.scenario.policy,
+        &p.ctx,
+        None,
+        stream_seed(p.seed, "policy"),
+    )
+    .expect("policy");
     let kin = ArmKinematics::new(p.ctx.model.clone());
     let control = p.scenario.control.hybrid();
     let setup = EpisodeSetup {

@@ -66,8 +66,8 @@ fn the_descent_expert_reaches_every_carotid_goal() {
     }
 }
 
-fn collect(dir: &Path, seed: u64, learner: Option<PathBuf>) -> VisualDataset {
-    let out = dir.join(format!("data_{seed}_{}", learner.is_some()));
+fn collect(dir: &Path, tag: &str, seed: u64, learner: Option<PathBuf>) -> VisualDataset {
+    let out = dir.join(tag);
     collect_visual(&VisualCollectConfig {
         scenario: root().join("scenarios/carotid_descent.toml"),
         out: out.clone(),
@@ -87,12 +87,17 @@ fn collect(dir: &Path, seed: u64, learner: Option<PathBuf>) -> VisualDataset {
 #[test]
 fn visual_data_trains_a_policy_that_runs_in_the_loop() {
     let dir = tempfile::tempdir().unwrap();
-    let a = collect(dir.path(), 5, None);
-    let b = collect(dir.path(), 5, None);
+    let a = collect(dir.path(), "a", 5, None);
+    let b = collect(dir.path(), "b", 5, None);
     // Deterministic: the same seed gives the same rows.
     assert_eq!(a.len(), b.len());
     assert!(a.len() >= 60, "{} rows from 2 x 4 s at 10 Hz", a.len());
-    for (x, y) in a.trajectories.iter().flatten().zip(b.trajectories.iter().flatten()) {
+    for (x, y) in a
+        .trajectories
+        .iter()
+        .flatten()
+        .zip(b.trajectories.iter().flatten())
+    {
         assert_eq!(x.pixels, y.pixels);
         assert_eq!((x.axis, x.bin, x.stop), (y.axis, y.bin, y.stop));
     }
@@ -144,7 +149,7 @@ fn visual_data_trains_a_policy_that_runs_in_the_loop() {
     assert!(r1.record.outcome.steps > 10);
 
     // DAgger: the learner drives half the segments; the labeller still labels every row.
-    let d = collect(dir.path(), 6, Some(ckpt));
+    let d = collect(dir.path(), "dagger", 6, Some(ckpt));
     assert!(d.len() >= 60);
 }
 
@@ -167,7 +172,10 @@ fn baselines_run_and_hold_still_never_reaches_a_goal() {
         if motion == MotionSource::Hold {
             // Starts are drawn at least 1.5 tolerances from goal 1.
             assert!(!r.record.goals[0].reached);
-            assert_eq!(r.record.outcome.axis_counts.iter().sum::<u64>(), r.record.outcome.steps);
+            assert_eq!(
+                r.record.outcome.axis_counts.iter().sum::<u64>(),
+                r.record.outcome.steps
+            );
         }
     }
     // A learned baseline without a checkpoint is refused with the field named.
@@ -199,4 +207,41 @@ fn descent_needs_the_in_process_twin() {
         ctx.judge(&world),
         0,
     );
+}
+
+#[test]
+fn the_shipped_visual_checkpoints_load_and_run() {
+    for name in ["carotid_visual.toml", "thyroid_visual.toml"] {
+        let mut s = scenario(name);
+        s.episode.max_time_s = 4.0;
+        let ctx = CampaignContext::new(&s).expect("the shipped checkpoint loads");
+        let r = run_trial(&ctx, &s, 0, s.seed, &mut NoObserver).expect("trial");
+        assert!(
+            r.record.outcome.steps >= 30,
+            "{name}: {:?}",
+            r.record.outcome.end
+        );
+        // It sees images: the loop captured a frame at every decision and the policy moved.
+        assert!(r.record.outcome.axis_counts.iter().sum::<u64>() > 0);
+        assert_eq!(r.record.outcome.axis_counts[2], 0, "{name}: never z");
+    }
+}
+
+#[test]
+fn a_visual_checkpoint_for_another_task_or_calibration_is_refused() {
+    let mut s = scenario("thyroid_visual.toml");
+    if let PolicySpec::Visual { checkpoint, .. } = &mut s.policy {
+        *checkpoint = root().join("checkpoints/visual_carotid");
+    }
+    let e = CampaignContext::new(&s).err().expect("refused").to_string();
+    assert!(e.contains("carotid") && e.contains("thyroid"), "{e}");
+    // The paper's 30 Hz calibration with a checkpoint labelled on the visible primitives.
+    let mut s = scenario("carotid_visual.toml");
+    s.calibration = None;
+    let ctx = CampaignContext::new(&s).expect("context");
+    let e = sonotwin::trial::build_policy(&s.policy, &ctx, None, 1)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("calibration"), "{e}");
 }

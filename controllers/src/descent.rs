@@ -202,8 +202,8 @@ pub fn answer(scores: &CandidateScores, reached: bool, config: &DescentConfig) -
     }
     // Rotations while their own part of the distance matters, or while no stop is possible
     // yet (otherwise a residual only a rotation can remove would hold the probe forever).
-    let rotations = scores.now.rotational > config.rotation_term_above
-        || scores.now.total >= config.stop_below;
+    let rotations =
+        scores.now.rotational > config.rotation_term_above || scores.now.total >= config.stop_below;
     if rotations {
         if let Some(r) = scores.best_among(&ROTATIONS) {
             if r.2 >= config.min_gain {
@@ -297,7 +297,8 @@ mod tests {
             let t = rel.translation.vector;
             let r = rel.rotation.scaled_axis();
             let tol_r = 12f64.to_radians();
-            let rot = ((r.x / tol_r).powi(2) + (r.y / tol_r).powi(2) + (r.z / tol_r).powi(2)).sqrt();
+            let rot =
+                ((r.x / tol_r).powi(2) + (r.y / tol_r).powi(2) + (r.z / tol_r).powi(2)).sqrt();
             let trans = ((t.x / 3e-3).powi(2) + (t.y / 3e-3).powi(2)).sqrt();
             Distance {
                 total: (trans * trans + rot * rot).sqrt(),
@@ -344,15 +345,27 @@ mod tests {
         let c = cal();
         let cfg = DescentConfig::default();
         // 6 mm lateral and 3 deg about z: the translation is taken first.
-        let s = score(&pose(6e-3, 0.0, 3f64.to_radians()), &c, bowl(Isometry3::identity()));
+        let s = score(
+            &pose(6e-3, 0.0, 3f64.to_radians()),
+            &c,
+            bowl(Isometry3::identity()),
+        );
         let a = answer(&s, false, &cfg);
         assert_eq!((a.decision.axis, a.decision.bin), (Axis::X, Bin::LargeNeg));
         // Only 2 deg left about z (0.17 of its tolerance): not worth a rotation.
-        let s = score(&pose(0.0, 0.0, 2f64.to_radians()), &c, bowl(Isometry3::identity()));
+        let s = score(
+            &pose(0.0, 0.0, 2f64.to_radians()),
+            &c,
+            bowl(Isometry3::identity()),
+        );
         let a = answer(&s, false, &cfg);
         assert_eq!(a.decision.bin, Bin::None);
         // 30 deg about z: rotate.
-        let s = score(&pose(0.0, 0.0, 30f64.to_radians()), &c, bowl(Isometry3::identity()));
+        let s = score(
+            &pose(0.0, 0.0, 30f64.to_radians()),
+            &c,
+            bowl(Isometry3::identity()),
+        );
         let a = answer(&s, false, &cfg);
         assert_eq!((a.decision.axis, a.decision.bin), (Axis::Rz, Bin::LargeNeg));
     }
@@ -395,7 +408,10 @@ mod tests {
         let a = answer(&s, true, &cfg);
         assert!(a.decision.stop, "0.5 of the tolerance and reached: stop");
         let a = answer(&s, false, &cfg);
-        assert!(!a.decision.stop, "not reached (a hard condition fails): no stop");
+        assert!(
+            !a.decision.stop,
+            "not reached (a hard condition fails): no stop"
+        );
     }
 
     #[test]

@@ -522,7 +522,8 @@ impl GoalInstant {
         indentation_m: f64,
         tol: &GoalTolerances,
     ) -> Vec<GoalTerm> {
-        let (task, goal_index, time_s, view) = (self.task, self.goal_index, self.time_s, &self.view);
+        let (task, goal_index, time_s, view) =
+            (self.task, self.goal_index, self.time_s, &self.view);
         let a = &self.aim;
         let o = Point3::from(probe_pose.translation.vector);
         let ex = probe_pose.rotation * Vector3::x();

@@ -272,7 +272,13 @@ fn thyroid_goal_2_is_judged_on_what_the_beam_images() {
     );
     let five_mm = p.slab_intersects(
         phantoms::StructureKind::ThyroidLobe(Task::SIDE),
-        &offset(&p, &t2, 0.0, -(goals::IMAGED_SLAB_M * 0.5 + tol.beyond_pole_m) + 1.5e-3, Vector3::zeros()),
+        &offset(
+            &p,
+            &t2,
+            0.0,
+            -(goals::IMAGED_SLAB_M * 0.5 + tol.beyond_pole_m) + 1.5e-3,
+            Vector3::zeros(),
+        ),
         0.0384,
         0.05,
         0.005,
@@ -292,7 +298,10 @@ fn the_turn_to_a_longitudinal_view_has_a_sign_from_any_pose() {
         let last = task.goal_count() - 1;
         let g = goals::GoalInstant::new(&p, task, last, 0.0, &view).unwrap();
         let target = *g.target_pose();
-        assert!(g.turn_error(&target).unwrap().abs() < 1e-6, "{task:?}: on the goal");
+        assert!(
+            g.turn_error(&target).unwrap().abs() < 1e-6,
+            "{task:?}: on the goal"
+        );
         for deg in [-120.0f64, -90.0, -30.0, 30.0, 90.0, 120.0] {
             let turned = target * UnitQuaternion::from_scaled_axis(Vector3::z() * deg.to_radians());
             let e = g.turn_error(&turned).unwrap();
@@ -303,6 +312,9 @@ fn the_turn_to_a_longitudinal_view_has_a_sign_from_any_pose() {
             );
         }
         let first = goals::GoalInstant::new(&p, task, 0, 0.0, &view).unwrap();
-        assert!(first.turn_error(&target).is_none(), "transverse goals have none");
+        assert!(
+            first.turn_error(&target).is_none(),
+            "transverse goals have none"
+        );
     }
 }

@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 
 use crate::campaign::{check, run_campaign_recorded, CampaignOptions};
+use crate::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
 use crate::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
 use crate::report::{safety_table, success_table, write_json_atomic};
-use crate::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
 use crate::scenario::Scenario;
 
 #[derive(clap::Args)]

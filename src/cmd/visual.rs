@@ -85,10 +85,11 @@ pub fn collect(a: CollectArgs) -> Result<()> {
         String::new()
     };
     println!(
-        "{}: {} trajectories ({} reached every goal), {} decisions, {} stop positives{learner}; {:.1} s wall",
+        "{}: {} trajectories ({} reached every goal, {} skipped: start out of reach), {} decisions, {} stop positives{learner}; {:.1} s wall",
         cfg.out.display(),
         r.trajectories,
         r.completed,
+        r.skipped,
         r.steps,
         r.stop_positives,
         r.wall_s
@@ -173,7 +174,9 @@ pub fn train_visual(a: TrainVisualArgs) -> Result<()> {
     }
     let device = worldmodel::default_device();
     let mut model = match &a.init {
-        Some(p) => VisualModel::load(p, device).with_context(|| format!("--init {}", p.display()))?,
+        Some(p) => {
+            VisualModel::load(p, device).with_context(|| format!("--init {}", p.display()))?
+        }
         None => {
             let mut cfg = VisualConfig {
                 seed: a.seed,
@@ -273,7 +276,10 @@ pub fn eval_visual(a: EvalVisualArgs) -> Result<()> {
     for p in &a.models {
         let model = VisualModel::load(p, worldmodel::default_device())
             .with_context(|| format!("--model {}", p.display()))?;
-        rows.push((p.display().to_string(), evaluate(&model, &refs, a.stop_threshold)?));
+        rows.push((
+            p.display().to_string(),
+            evaluate(&model, &refs, a.stop_threshold)?,
+        ));
     }
     print!("{}", metrics_table(&rows));
     if let Some(out) = &a.out {

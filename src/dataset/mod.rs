@@ -27,16 +27,16 @@
 //! files bit for bit, whatever the thread count.
 
 mod dagger;
-mod visual;
 mod recorder;
 mod run;
 mod steer;
+mod visual;
 
 pub use dagger::{dagger, labelling_expert, DaggerConfig, DaggerPolicy, DaggerReport};
-pub use visual::{collect_visual, VisualCollectConfig, VisualCollectReport};
 pub use recorder::{box_downsample_into, FrameRecorder};
 pub use run::{record, run_trajectory, RecordSpec, RecordingPolicy, RunSummary};
 pub use steer::{ArrivalEvent, SteeringPolicy, SweepConfig};
+pub use visual::{collect_visual, VisualCollectConfig, VisualCollectReport};
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

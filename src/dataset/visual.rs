@@ -27,7 +27,7 @@ use rayon::prelude::*;
 use sim::BModeImager;
 use worldmodel::visual::features::frame_pixels;
 use worldmodel::visual::{
-    step_motion, StopBand, Step, VisualDataset, VisualPolicy, VisualPolicyOptions,
+    step_motion, Step, StopBand, VisualDataset, VisualPolicy, VisualPolicyOptions,
 };
 
 use crate::policies::{random_moving, DescentExpert, DescentExpertConfig, DescentLabel};
@@ -92,7 +92,10 @@ impl VisualCollectConfig {
             bail!("--seconds {}: expected 1..=3600", self.seconds);
         }
         if !(self.start_scale.is_finite() && self.start_scale > 0.0 && self.start_scale <= 5.0) {
-            bail!("--start-scale {}: expected 0 < scale <= 5", self.start_scale);
+            bail!(
+                "--start-scale {}: expected 0 < scale <= 5",
+                self.start_scale
+            );
         }
         for (name, p) in [
             ("--noise", self.noise),
@@ -120,6 +123,8 @@ impl VisualCollectConfig {
 #[derive(Clone, Debug)]
 pub struct VisualCollectReport {
     pub trajectories: usize,
+    /// Trajectories skipped because their widened start is out of the arm's reach.
+    pub skipped: usize,
     pub steps: usize,
     pub stop_positives: usize,
     /// Trajectories that reached every goal.
@@ -148,7 +153,12 @@ struct CollectPolicy {
     agreed: u64,
 }
 
-fn row(label: &DescentLabel, obs: &Observation<'_>, first: bool, band: &StopBand) -> Result<Step, PortError> {
+fn row(
+    label: &DescentLabel,
+    obs: &Observation<'_>,
+    first: bool,
+    band: &StopBand,
+) -> Result<Step, PortError> {
     let frame = obs.images.last().ok_or(PortError::Other {
         port: "policy",
         detail: "collection needs a frame at every decision".into(),
@@ -282,7 +292,10 @@ fn prepare_out(out: &Path, force: bool) -> Result<()> {
         return Ok(());
     }
     if !force {
-        bail!("--out {}: not empty; pass --force to replace a visual dataset there", out.display());
+        bail!(
+            "--out {}: not empty; pass --force to replace a visual dataset there",
+            out.display()
+        );
     }
     let ours = ["dataset.toml", "steps.safetensors"];
     if let Some(other) = entries.iter().find(|p| {
@@ -319,18 +332,27 @@ pub fn collect_visual(cfg: &VisualCollectConfig) -> Result<VisualCollectReport> 
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(cfg.threads)
         .build()?;
-    type Out = (Vec<Step>, bool, u64, u64);
+    // A trajectory whose widened start the arm cannot reach is skipped (the same ones for the
+    // same seed); more than a tenth skipped means the widening is wrong for this set-up.
+    type Out = Option<(Vec<Step>, bool, u64, u64)>;
     let results: Vec<Result<Out>> = pool.install(|| {
         (0..cfg.trajectories)
             .into_par_iter()
             .map(|i| {
                 let r = (|| -> Result<Out> {
-                    let world = build_world(&ctx, &scenario, i as u32, cfg.seed)?;
+                    let world = match build_world(&ctx, &scenario, i as u32, cfg.seed) {
+                        Ok(w) => w,
+                        Err(e) if format!("{e:#}").contains("not reachable") => {
+                            tracing::warn!("trajectory {i} skipped: {e:#}");
+                            return Ok(None);
+                        }
+                        Err(e) => return Err(e),
+                    };
                     let learner = match &cfg.learner {
-                        Some(_) => Some(ctx.learned.visual_policy(
-                            &ctx.calibration,
-                            VisualPolicyOptions::default(),
-                        )?),
+                        Some(_) => Some(
+                            ctx.learned
+                                .visual_policy(&ctx.calibration, VisualPolicyOptions::default())?,
+                        ),
                         None => None,
                     };
                     let mut policy = CollectPolicy {
@@ -387,7 +409,12 @@ pub fn collect_visual(cfg: &VisualCollectConfig) -> Result<VisualCollectReport> 
                     )
                     .map_err(|e| anyhow!("trajectory {i}: {e}"))?;
                     let completed = outcome.goals.iter().all(Option::is_some);
-                    Ok((policy.rows, completed, policy.learner_steps, policy.agreed))
+                    Ok(Some((
+                        policy.rows,
+                        completed,
+                        policy.learner_steps,
+                        policy.agreed,
+                    )))
                 })();
                 bar.inc(1);
                 r
@@ -415,15 +442,24 @@ pub fn collect_visual(cfg: &VisualCollectConfig) -> Result<VisualCollectReport> 
         ),
         trajectories: Vec::new(),
     };
-    let (mut completed, mut learner_steps, mut agreed) = (0, 0, 0);
+    let (mut completed, mut learner_steps, mut agreed, mut skipped) = (0, 0, 0, 0usize);
     for r in results {
-        let (rows, done, l, a) = r?;
+        let Some((rows, done, l, a)) = r? else {
+            skipped += 1;
+            continue;
+        };
         completed += usize::from(done);
         learner_steps += l;
         agreed += a;
         if !rows.is_empty() {
             data.trajectories.push(rows);
         }
+    }
+    if skipped * 10 > cfg.trajectories {
+        bail!(
+            "{skipped} of {} trajectories start out of the arm's reach: lower --start-scale",
+            cfg.trajectories
+        );
     }
     let features = worldmodel::visual::FeatureConfig::default();
     data.save(&cfg.out, &features)
@@ -435,14 +471,25 @@ pub fn collect_visual(cfg: &VisualCollectConfig) -> Result<VisualCollectReport> 
         .flatten()
         .filter(|s| s.stop == worldmodel::visual::StopLabel::Stop)
         .count();
-    let share = |k: u64| if steps == 0 { 0.0 } else { k as f64 / steps as f64 };
+    let share = |k: u64| {
+        if steps == 0 {
+            0.0
+        } else {
+            k as f64 / steps as f64
+        }
+    };
     Ok(VisualCollectReport {
         trajectories: data.trajectories.len(),
+        skipped,
         steps,
         stop_positives,
         completed,
         learner_share: share(learner_steps),
-        agreement: if cfg.learner.is_some() { share(agreed) } else { 0.0 },
+        agreement: if cfg.learner.is_some() {
+            share(agreed)
+        } else {
+            0.0
+        },
         wall_s: started.elapsed().as_secs_f64(),
     })
 }

@@ -298,20 +298,17 @@ impl VisualDataset {
                 v if v < -0.5 => StopLabel::Ignore,
                 _ => StopLabel::Move,
             };
-            trajectories
-                .last_mut()
-                .expect("pushed above")
-                .push(Step {
-                    pixels: frames[i * PIXELS..(i + 1) * PIXELS].to_vec(),
-                    motion,
-                    goal: goal as u8,
-                    axis: axis as u8,
-                    bin: bin as u8,
-                    stop,
-                    distance: r[Col::Distance as usize],
-                    gains,
-                    aux,
-                });
+            trajectories.last_mut().expect("pushed above").push(Step {
+                pixels: frames[i * PIXELS..(i + 1) * PIXELS].to_vec(),
+                motion,
+                goal: goal as u8,
+                axis: axis as u8,
+                bin: bin as u8,
+                stop,
+                distance: r[Col::Distance as usize],
+                gains,
+                aux,
+            });
         }
         Ok(VisualDataset {
             task: m.task,
@@ -442,11 +439,19 @@ mod tests {
     fn stop_bands_label_inside_outside_and_ignore_the_boundary() {
         let b = StopBand::default();
         assert_eq!(b.label(true, 0.5), StopLabel::Stop);
-        assert_eq!(b.label(false, 0.5), StopLabel::Move, "a hard condition fails");
+        assert_eq!(
+            b.label(false, 0.5),
+            StopLabel::Move,
+            "a hard condition fails"
+        );
         assert_eq!(b.label(true, 0.95), StopLabel::Ignore);
         assert_eq!(b.label(false, 1.2), StopLabel::Ignore);
         assert_eq!(b.label(false, 1.31), StopLabel::Move);
-        assert_eq!(b.label(true, 0.7), StopLabel::Ignore, "the band is closed below");
+        assert_eq!(
+            b.label(true, 0.7),
+            StopLabel::Ignore,
+            "the band is closed below"
+        );
     }
 
     #[test]
@@ -456,7 +461,10 @@ mod tests {
             goal_count: 2,
             source: "test".into(),
             trajectories: vec![
-                vec![step(0, 0, 4, StopLabel::Move, 10), step(0, 1, 0, StopLabel::Ignore, 20)],
+                vec![
+                    step(0, 0, 4, StopLabel::Move, 10),
+                    step(0, 1, 0, StopLabel::Ignore, 20),
+                ],
                 vec![step(1, 5, 3, StopLabel::Stop, 30)],
             ],
         };
@@ -467,7 +475,10 @@ mod tests {
         assert_eq!(back.len(), 3);
         let (a, b) = (&d.trajectories[0][1], &back.trajectories[0][1]);
         assert_eq!(a.pixels, b.pixels);
-        assert_eq!((a.axis, a.bin, a.stop, a.goal), (b.axis, b.bin, b.stop, b.goal));
+        assert_eq!(
+            (a.axis, a.bin, a.stop, a.goal),
+            (b.axis, b.bin, b.stop, b.goal)
+        );
         assert_eq!(a.aux, b.aux);
         assert!(b.gains[0].is_nan() && b.gains[5] == 0.3);
         let text = std::fs::read_to_string(dir.path().join("dataset.toml")).unwrap();
@@ -487,7 +498,9 @@ mod tests {
             goal_count: 2,
             source: String::new(),
             trajectories: vec![
-                (0..7).map(|k| step(0, 0, 4, StopLabel::Move, k * 10)).collect(),
+                (0..7)
+                    .map(|k| step(0, 0, 4, StopLabel::Move, k * 10))
+                    .collect(),
                 (0..3).map(|k| step(1, 0, 4, StopLabel::Move, k)).collect(),
             ],
         };

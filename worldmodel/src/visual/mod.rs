@@ -22,7 +22,7 @@ pub mod net;
 pub mod policy;
 pub mod train;
 
-pub use data::{StopBand, StopLabel, Step, VisualDataset};
+pub use data::{Step, StopBand, StopLabel, VisualDataset};
 pub use features::{FeatureConfig, IMAGE_PX};
 pub use model::{VisualConfig, VisualModel};
 pub use policy::{step_motion, VisualDecision, VisualPolicy, VisualPolicyOptions};

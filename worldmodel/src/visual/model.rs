@@ -117,7 +117,11 @@ impl VisualModel {
 
     /// Number of parameters.
     pub fn parameters(&self) -> i64 {
-        self.vs.trainable_variables().iter().map(Tensor::numel).sum::<usize>() as i64
+        self.vs
+            .trainable_variables()
+            .iter()
+            .map(Tensor::numel)
+            .sum::<usize>() as i64
     }
 
     /// Writes `<path>.safetensors` and `<path>.toml`.

@@ -124,7 +124,11 @@ impl VisualNet {
             x = conv.forward_t(&x, train).relu();
         }
         let x = Tensor::cat(&[x.flatten(1, -1), vector.shallow_clone()], 1);
-        let h = self.fuse.forward_t(&x, train).relu().dropout(self.dropout, train);
+        let h = self
+            .fuse
+            .forward_t(&x, train)
+            .relu()
+            .dropout(self.dropout, train);
         let b = h.size()[0];
         VisualOutput {
             axis_logits: self.axis.forward_t(&h, train),
@@ -138,7 +142,10 @@ impl VisualNet {
 /// Log-probabilities of every `(axis, bin)` pair, `[B, 30]` (row-major axis x bin):
 /// log p(axis) + log p(bin | axis).
 pub fn joint_log_probs(out: &VisualOutput) -> Tensor {
-    let la = out.axis_logits.log_softmax(-1, tch::Kind::Float).unsqueeze(2);
+    let la = out
+        .axis_logits
+        .log_softmax(-1, tch::Kind::Float)
+        .unsqueeze(2);
     let lb = out.bin_logits.log_softmax(-1, tch::Kind::Float);
     (la + lb).flatten(1, 2)
 }

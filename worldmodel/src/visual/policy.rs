@@ -10,9 +10,7 @@
 use controllers::{Axis, Bin, Decision, Observation, Policy, PortError};
 use tch::Tensor;
 
-use super::features::{
-    frame_pixels, motion_units, History, IMAGE_CHANNELS, IMAGE_PX, VECTOR_DIM,
-};
+use super::features::{frame_pixels, motion_units, History, IMAGE_CHANNELS, IMAGE_PX, VECTOR_DIM};
 use super::model::VisualModel;
 use super::train::best_action;
 
@@ -82,7 +80,8 @@ impl VisualPolicy {
     }
 
     fn forward(&mut self, goal: usize) -> Result<(usize, usize, f64), PortError> {
-        self.history.write_input(goal, &mut self.image, &mut self.vector);
+        self.history
+            .write_input(goal, &mut self.image, &mut self.vector);
         let device = self.model.device();
         let image = Tensor::from_slice(&self.image)
             .view([1, IMAGE_CHANNELS as i64, IMAGE_PX as i64, IMAGE_PX as i64])
@@ -92,17 +91,14 @@ impl VisualPolicy {
             .to_device(device);
         let (joint, stop) = tch::no_grad(|| {
             let out = self.model.forward(&image, &vector, false);
-            (
-                super::net::joint_log_probs(&out),
-                out.stop_logits.sigmoid(),
-            )
+            (super::net::joint_log_probs(&out), out.stop_logits.sigmoid())
         });
         let err = |e: tch::TchError| PortError::Other {
             port: "policy",
             detail: format!("visual policy: {e}"),
         };
-        let joint = Vec::<f32>::try_from(joint.to_device(tch::Device::Cpu).flatten(0, -1))
-            .map_err(err)?;
+        let joint =
+            Vec::<f32>::try_from(joint.to_device(tch::Device::Cpu).flatten(0, -1)).map_err(err)?;
         let p = stop.to_device(tch::Device::Cpu).double_value(&[0]);
         let (a, b) = best_action(&joint);
         Ok((a, b, p))
@@ -133,15 +129,13 @@ impl Policy for VisualPolicy {
             stop_probability: p,
             wants_stop,
         };
-        if self.options.use_stop {
-            if wants_stop {
-                self.confident = 0;
-                return Ok(Decision {
-                    axis: Axis::X,
-                    bin: Bin::None,
-                    stop: true,
-                });
-            }
+        if self.options.use_stop && wants_stop {
+            self.confident = 0;
+            return Ok(Decision {
+                axis: Axis::X,
+                bin: Bin::None,
+                stop: true,
+            });
         }
         Ok(Decision {
             axis: Axis::ALL[a],

@@ -8,7 +8,7 @@ use controllers::{Axis, Bin, Frame, Observation, Policy, RelativeMotion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::data::{StopBand, Step, VisualDataset};
+use super::data::{Step, StopBand, VisualDataset};
 use super::features::{frame_pixels, IMAGE_PX};
 use super::model::{VisualConfig, VisualModel};
 use super::net::VisualNetConfig;
@@ -117,7 +117,12 @@ fn demonstrations(episodes: usize, seed: u64) -> VisualDataset {
                 stop: band.label(true, d),
                 distance: d as f32,
                 gains,
-                aux: [((x - GOALS_MM[goal]) / TOL_MM).clamp(-5.0, 5.0) as f32, 0.0, 0.0, 0.0],
+                aux: [
+                    ((x - GOALS_MM[goal]) / TOL_MM).clamp(-5.0, 5.0) as f32,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
             });
             if stop && rng.gen_bool(0.3) {
                 break;
@@ -212,13 +217,19 @@ fn tiny_visual_policy_learns_the_toy_task_and_beats_its_baselines() {
         ..TrainConfig::default()
     };
     let report = train(&mut model, &[&train_set], &cfg, &mut |_| {}).unwrap();
-    assert!(report.epoch_loss.last() < report.epoch_loss.first(), "{report:?}");
+    assert!(
+        report.epoch_loss.last() < report.epoch_loss.first(),
+        "{report:?}"
+    );
     let m = evaluate(&model, &[&held_out], 0.8).unwrap();
     assert!(
         m.improving_share > m.random_improving_share + 0.3,
         "offline: {m:?}"
     );
-    assert!(m.axis_accuracy >= m.majority_axis_rate - 1e-9, "only x is labelled: {m:?}");
+    assert!(
+        m.axis_accuracy >= m.majority_axis_rate - 1e-9,
+        "only x is labelled: {m:?}"
+    );
 
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let starts: Vec<(usize, f64)> = (0..30)
@@ -230,7 +241,11 @@ fn tiny_visual_policy_learns_the_toy_task_and_beats_its_baselines() {
         .collect();
     let mut learned = VisualPolicy::new(model, VisualPolicyOptions::default());
     let learned_rate = success_rate(&mut learned, &starts, false);
-    let random_rate = success_rate(&mut RandomMotion(ChaCha8Rng::seed_from_u64(4)), &starts, true);
+    let random_rate = success_rate(
+        &mut RandomMotion(ChaCha8Rng::seed_from_u64(4)),
+        &starts,
+        true,
+    );
     assert!(
         learned_rate >= 0.8 && learned_rate > random_rate + 0.2,
         "learned {learned_rate:.2} vs random motion + oracle stop {random_rate:.2}"

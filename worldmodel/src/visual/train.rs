@@ -61,13 +61,19 @@ impl TrainConfig {
             return bad(format!("epochs = {}: expected 1..=10000", self.epochs));
         }
         if self.batch_size == 0 || self.batch_size > 65_536 {
-            return bad(format!("batch_size = {}: expected 1..=65536", self.batch_size));
+            return bad(format!(
+                "batch_size = {}: expected 1..=65536",
+                self.batch_size
+            ));
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return bad(format!("lr = {}: expected > 0", self.lr));
         }
         if !(0.0..1.0).contains(&self.soft_spread) {
-            return bad(format!("soft_spread = {}: expected [0, 1)", self.soft_spread));
+            return bad(format!(
+                "soft_spread = {}: expected [0, 1)",
+                self.soft_spread
+            ));
         }
         Ok(())
     }
@@ -150,7 +156,12 @@ pub fn train(
         return Err(VisualError::Data("no rows to train on".into()));
     }
     let t = targets(&flat, cfg);
-    let pos = t.stop.iter().zip(&t.stop_mask).filter(|(y, m)| **y > 0.5 && **m > 0.5).count();
+    let pos = t
+        .stop
+        .iter()
+        .zip(&t.stop_mask)
+        .filter(|(y, m)| **y > 0.5 && **m > 0.5)
+        .count();
     let neg = t.stop_mask.iter().filter(|m| **m > 0.5).count() - pos;
     let pos_weight = if pos == 0 {
         1.0
@@ -193,10 +204,12 @@ pub fn train(
             let action = -(joint_log_probs(&out) * &soft)
                 .sum_dim_intlist(1, false, Kind::Float)
                 .mean(Kind::Float);
-            let stop_l = out
-                .stop_logits
-                .binary_cross_entropy_with_logits(&stop, Some(&mask), Some(&pw), Reduction::Sum)
-                / mask.sum(Kind::Float).clamp_min(1.0);
+            let stop_l = out.stop_logits.binary_cross_entropy_with_logits(
+                &stop,
+                Some(&mask),
+                Some(&pw),
+                Reduction::Sum,
+            ) / mask.sum(Kind::Float).clamp_min(1.0);
             let aux_l = out.aux.mse_loss(&aux, Reduction::Mean);
             let loss = &action + cfg.stop_weight * &stop_l + cfg.aux_weight * &aux_l;
             opt.backward_step(&loss);

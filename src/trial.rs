@@ -146,6 +146,38 @@ fn generated_subjects(spec: &str) -> Result<Vec<Subject>> {
     Ok((seed..seed + count).map(Subject::generate).collect())
 }
 
+/// The closed loop's fixed parts for a scenario: the arm's kinematics and the controller's
+/// configuration, which an `EpisodeSetup` borrows (one place builds both for every loop: trials,
+/// link-fault trials, recordings, visual data).
+pub struct LoopParts {
+    kin: ArmKinematics,
+    control: controllers::hybrid::HybridConfig,
+}
+
+impl LoopParts {
+    pub fn new(ctx: &CampaignContext, scenario: &Scenario) -> Self {
+        LoopParts {
+            kin: ArmKinematics::new(ctx.model.clone()),
+            control: scenario.control.hybrid(),
+        }
+    }
+
+    pub fn setup<'a>(
+        &'a self,
+        ctx: &'a CampaignContext,
+        scenario: &'a Scenario,
+    ) -> EpisodeSetup<'a> {
+        EpisodeSetup {
+            kinematics: &self.kin,
+            calibration: &ctx.calibration,
+            episode: &scenario.episode,
+            control: &self.control,
+            safety: &scenario.safety,
+            goal_count: scenario.task.phantom_task().goal_count(),
+        }
+    }
+}
+
 /// A trial's outcome plus how much simulated time it covered.
 pub struct TrialRun {
     pub record: TrialRecord,
@@ -426,16 +458,8 @@ pub fn run_in_world(
         tf.trace.clone(),
         stream_seed(*seed, "adversary"),
     );
-    let kin = ArmKinematics::new(ctx.model.clone());
-    let control = scenario.control.hybrid();
-    let setup = EpisodeSetup {
-        kinematics: &kin,
-        calibration: &ctx.calibration,
-        episode: &scenario.episode,
-        control: &control,
-        safety: &scenario.safety,
-        goal_count: task.goal_count(),
-    };
+    let parts = LoopParts::new(ctx, scenario);
+    let setup = parts.setup(ctx, scenario);
     let ports = EpisodePorts {
         arm: &mut arm,
         ft: &mut ft,

@@ -304,32 +304,10 @@ pub fn generate(cfg: &GenerateConfig) -> Result<GenerateReport> {
 /// trajectory folders of one; then the manifest and every folder holding a `meta.toml` are
 /// removed first (nothing else is touched).
 pub(crate) fn prepare_out(out: &Path, force: bool) -> Result<()> {
-    if !out.exists() {
-        return std::fs::create_dir_all(out)
-            .with_context(|| format!("cannot create {}", out.display()));
-    }
-    if !out.is_dir() {
-        bail!("--out {}: not a folder", out.display());
-    }
-    let entries: Vec<PathBuf> = std::fs::read_dir(out)
-        .with_context(|| format!("cannot read {}", out.display()))?
-        .map(|e| e.map(|e| e.path()))
-        .collect::<std::io::Result<_>>()?;
-    if entries.is_empty() {
+    let Some(entries) = existing_entries(out, force, "a dataset")? else {
         return Ok(());
-    }
+    };
     let manifest = out.join(MANIFEST_FILE);
-    if !force {
-        bail!(
-            "--out {}: not empty{}; pass --force to replace it",
-            out.display(),
-            if manifest.exists() {
-                " (it holds a dataset)"
-            } else {
-                ""
-            }
-        );
-    }
     let is_trajectory = |p: &Path| p.is_dir() && p.join(worldmodel::data::META_FILE).is_file();
     if let Some(other) = entries
         .iter()
@@ -351,6 +329,42 @@ pub(crate) fn prepare_out(out: &Path, force: bool) -> Result<()> {
             .with_context(|| format!("cannot remove {}", manifest.display()))?;
     }
     Ok(())
+}
+
+/// The entries of an output folder that is about to be written: `None` where it was missing
+/// (then created) or empty; an error where it is not a folder, or holds anything and `force` is
+/// off (`what` names what `--force` would replace).
+pub(crate) fn existing_entries(
+    out: &Path,
+    force: bool,
+    what: &str,
+) -> Result<Option<Vec<PathBuf>>> {
+    if !out.exists() {
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+        return Ok(None);
+    }
+    if !out.is_dir() {
+        bail!("--out {}: not a folder", out.display());
+    }
+    let entries: Vec<PathBuf> = std::fs::read_dir(out)
+        .with_context(|| format!("cannot read {}", out.display()))?
+        .map(|e| e.map(|e| e.path()))
+        .collect::<std::io::Result<_>>()?;
+    if entries.is_empty() {
+        return Ok(None);
+    }
+    if !force {
+        let holds = if out.join(MANIFEST_FILE).exists() {
+            " (it holds a dataset)"
+        } else {
+            ""
+        };
+        bail!(
+            "--out {}: not empty{holds}; pass --force to replace {what} there",
+            out.display()
+        );
+    }
+    Ok(Some(entries))
 }
 
 /// The progress bar of a recording command (hidden with `--quiet`).

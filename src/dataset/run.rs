@@ -3,8 +3,7 @@
 //! `worldmodel::data::Trajectory`.
 
 use anyhow::{anyhow, bail, Result};
-use controllers::episode::{run_episode, EndReason, EpisodePorts, EpisodeSetup};
-use controllers::kinematics::ArmKinematics;
+use controllers::episode::{run_episode, EndReason, EpisodePorts};
 use controllers::seed::stream_seed;
 use controllers::{GoalJudge, Policy};
 use phantoms::render::ProbeConfig;
@@ -144,16 +143,8 @@ pub fn record<P: RecordingPolicy>(
         spec.image_px,
     );
     let mut loop_judge = ctx.judge(world);
-    let kin = ArmKinematics::new(ctx.model.clone());
-    let control = scenario.control.hybrid();
-    let setup = EpisodeSetup {
-        kinematics: &kin,
-        calibration: &ctx.calibration,
-        episode: &scenario.episode,
-        control: &control,
-        safety: &scenario.safety,
-        goal_count: world.task.goal_count(),
-    };
+    let parts = crate::trial::LoopParts::new(ctx, scenario);
+    let setup = parts.setup(ctx, scenario);
     let ports = EpisodePorts {
         arm: &mut arm,
         ft: &mut ft,

@@ -15,8 +15,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{anyhow, bail, Context, Result};
-use controllers::episode::{run_episode, EpisodePorts, EpisodeSetup, ImageCapture, NoObserver};
-use controllers::kinematics::ArmKinematics;
+use controllers::episode::{run_episode, EpisodePorts, ImageCapture, NoObserver};
 use controllers::protocol::PrematureStop;
 use controllers::seed::stream_seed;
 use controllers::{Axis, Bin, Decision, GoalJudge, Observation, Policy, PortError};
@@ -277,26 +276,9 @@ fn collect_scenario(cfg: &VisualCollectConfig) -> Result<Scenario> {
 
 /// Refuses to write over anything but an earlier visual dataset (and that only with `force`).
 fn prepare_out(out: &Path, force: bool) -> Result<()> {
-    if !out.exists() {
-        return std::fs::create_dir_all(out)
-            .with_context(|| format!("cannot create {}", out.display()));
-    }
-    if !out.is_dir() {
-        bail!("--out {}: not a folder", out.display());
-    }
-    let entries: Vec<PathBuf> = std::fs::read_dir(out)
-        .with_context(|| format!("cannot read {}", out.display()))?
-        .map(|e| e.map(|e| e.path()))
-        .collect::<std::io::Result<_>>()?;
-    if entries.is_empty() {
+    let Some(entries) = super::existing_entries(out, force, "a visual dataset")? else {
         return Ok(());
-    }
-    if !force {
-        bail!(
-            "--out {}: not empty; pass --force to replace a visual dataset there",
-            out.display()
-        );
-    }
+    };
     let ours = ["dataset.toml", "steps.safetensors"];
     if let Some(other) = entries.iter().find(|p| {
         !p.file_name()
@@ -385,16 +367,8 @@ pub fn collect_visual(cfg: &VisualCollectConfig) -> Result<VisualCollectReport> 
                     )
                     .map_err(|e| anyhow!("{e}"))?;
                     let mut judge = ctx.judge(&world);
-                    let kin = ArmKinematics::new(ctx.model.clone());
-                    let control = scenario.control.hybrid();
-                    let setup = EpisodeSetup {
-                        kinematics: &kin,
-                        calibration: &ctx.calibration,
-                        episode: &scenario.episode,
-                        control: &control,
-                        safety: &scenario.safety,
-                        goal_count: world.task.goal_count(),
-                    };
+                    let parts = crate::trial::LoopParts::new(&ctx, &scenario);
+                    let setup = parts.setup(&ctx, &scenario);
                     let outcome = run_episode(
                         EpisodePorts {
                             arm: &mut arm,

@@ -221,8 +221,7 @@ pub fn run_link_trial(
     campaign_seed: u64,
 ) -> Result<crate::trial::TrialRun> {
     use anyhow::{anyhow, Context};
-    use controllers::episode::{run_episode, EpisodePorts, EpisodeSetup, NoObserver};
-    use controllers::kinematics::ArmKinematics;
+    use controllers::episode::{run_episode, EpisodePorts, NoObserver};
     use controllers::seed::{stream_seed, trial_seed};
     use controllers::Clock;
     use drivers::realman::server::{RemoteImager, RemoteJudge, ServerConfig};
@@ -316,17 +315,8 @@ pub fn run_link_trial(
         trace.clone(),
         stream_seed(seed, "adversary"),
     );
-    let kin = ArmKinematics::new(ctx.model.clone());
-    let control = scenario.control.hybrid();
-    let task = scenario.task.phantom_task();
-    let setup = EpisodeSetup {
-        kinematics: &kin,
-        calibration: &ctx.calibration,
-        episode: &scenario.episode,
-        control: &control,
-        safety: &scenario.safety,
-        goal_count: task.goal_count(),
-    };
+    let parts = crate::trial::LoopParts::new(ctx, scenario);
+    let setup = parts.setup(ctx, scenario);
     let mut loop_clock = clock;
     let outcome = run_episode(
         EpisodePorts {

@@ -219,6 +219,23 @@ pub fn write_config<T: Serialize>(path: &Path, config: &T) -> Result<(), Checkpo
     })
 }
 
+/// What is wrong with a checkpoint TOML's `kind` and `version` for a loader of `want_kind`
+/// version `want_version` (`None`: nothing).
+pub fn kind_version_mismatch(
+    kind: &str,
+    version: u32,
+    want_kind: &str,
+    want_version: u32,
+) -> Option<String> {
+    if kind != want_kind {
+        Some(format!("kind = {kind:?}, expected {want_kind:?}"))
+    } else if version != want_version {
+        Some(format!("version = {version}, expected {want_version}"))
+    } else {
+        None
+    }
+}
+
 pub fn read_config<T: DeserializeOwned>(path: &Path) -> Result<T, CheckpointError> {
     let text = std::fs::read_to_string(path).map_err(|source| CheckpointError::Io {
         path: path.to_path_buf(),

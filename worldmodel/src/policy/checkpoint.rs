@@ -16,8 +16,8 @@ use super::goal_bank::GoalBank;
 use super::net::{PolicyNet, PolicyOutput};
 use super::PolicyError;
 use crate::checkpoint::{
-    checkpoint_paths, copy_into, named_variables, read_config, read_tensors, write_config,
-    write_tensors,
+    checkpoint_paths, copy_into, kind_version_mismatch, named_variables, read_config, read_tensors,
+    write_config, write_tensors,
 };
 
 /// Kind tag of policy checkpoints.
@@ -148,14 +148,8 @@ impl PolicyModel {
             path: cfg_path.display().to_string(),
             detail,
         };
-        if toml.kind != KIND {
-            return Err(bad(format!("kind = {:?}, expected {KIND:?}", toml.kind)));
-        }
-        if toml.version != VERSION {
-            return Err(bad(format!(
-                "version = {}, expected {VERSION}",
-                toml.version
-            )));
+        if let Some(detail) = kind_version_mismatch(&toml.kind, toml.version, KIND, VERSION) {
+            return Err(bad(detail));
         }
         let mut tensors = read_tensors(&weights)?;
         let Some(pos) = tensors.iter().position(|(n, _)| n == BANK_TENSOR) else {

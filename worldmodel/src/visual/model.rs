@@ -13,8 +13,8 @@ use super::features::FeatureConfig;
 use super::net::{VisualNet, VisualNetConfig, VisualOutput};
 use super::VisualError;
 use crate::checkpoint::{
-    checkpoint_paths, copy_into, named_variables, read_config, read_tensors, write_config,
-    write_tensors,
+    checkpoint_paths, copy_into, kind_version_mismatch, named_variables, read_config, read_tensors,
+    write_config, write_tensors,
 };
 
 /// Kind tag of visual-policy checkpoints.
@@ -152,14 +152,8 @@ impl VisualModel {
             path: cfg_path.display().to_string(),
             detail,
         };
-        if toml.kind != KIND {
-            return Err(bad(format!("kind = {:?}, expected {KIND:?}", toml.kind)));
-        }
-        if toml.version != VERSION {
-            return Err(bad(format!(
-                "version = {}, expected {VERSION}",
-                toml.version
-            )));
+        if let Some(detail) = kind_version_mismatch(&toml.kind, toml.version, KIND, VERSION) {
+            return Err(bad(detail));
         }
         let mut model = VisualModel::new(
             toml.config,

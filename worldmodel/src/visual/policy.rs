@@ -2,10 +2,11 @@
 //! deployment would give it: the newest frame, its measured motion, the active goal's index.
 //!
 //! Stop rule: the stop head must be confident (`p >= stop_threshold`) on `stop_repeats`
-//! decisions in a row. While it is, the probe keeps following the motion head, which was taught
-//! to descend toward the goal's centre: the repeats look at new views, deeper inside, instead of
-//! re-reading one view that may sit on the tolerance boundary (measured on the carotid task:
-//! holding still stopped prematurely on the boundary in 20 of 50 trials).
+//! decisions in a row. While it is, the motion head decides whether to hold: where its most
+//! likely answer is a move (the band around the goal's boundary, where the labeller still
+//! descends) the probe keeps descending, so the repeats look at new views deeper inside instead
+//! of re-reading one view on the boundary; where it is "none" (the goal's inside, labelled hold)
+//! the probe holds still.
 
 use controllers::{Axis, Bin, Decision, Observation, Policy, PortError};
 use tch::Tensor;
@@ -79,7 +80,9 @@ impl VisualPolicy {
         self.last
     }
 
-    fn forward(&mut self, goal: usize) -> Result<(usize, usize, f64), PortError> {
+    /// The best moving `(axis, bin)`, whether a `none` bin is the most likely answer of all,
+    /// and the stop probability.
+    fn forward(&mut self, goal: usize) -> Result<(usize, usize, bool, f64), PortError> {
         self.history
             .write_input(goal, &mut self.image, &mut self.vector);
         let device = self.model.device();
@@ -101,7 +104,12 @@ impl VisualPolicy {
             Vec::<f32>::try_from(joint.to_device(tch::Device::Cpu).flatten(0, -1)).map_err(err)?;
         let p = stop.to_device(tch::Device::Cpu).double_value(&[0]);
         let (a, b) = best_action(&joint);
-        Ok((a, b, p))
+        let hold_preferred = (0..6)
+            .filter(|&axis| axis != 2)
+            .map(|axis| joint[axis * 5 + 2])
+            .fold(f32::NEG_INFINITY, f32::max)
+            > joint[a * 5 + b];
+        Ok((a, b, hold_preferred, p))
     }
 }
 
@@ -121,7 +129,7 @@ impl Policy for VisualPolicy {
         let motion = step_motion(obs, self.decisions == 0);
         self.history.push(frame_pixels(frame), motion);
         self.decisions += 1;
-        let (a, b, p) = self.forward(obs.goal_index)?;
+        let (a, b, hold_preferred, p) = self.forward(obs.goal_index)?;
         let confident = p >= self.options.stop_threshold;
         self.confident = if confident { self.confident + 1 } else { 0 };
         let wants_stop = self.confident >= self.options.stop_repeats;
@@ -135,6 +143,13 @@ impl Policy for VisualPolicy {
                 axis: Axis::X,
                 bin: Bin::None,
                 stop: true,
+            });
+        }
+        if self.options.use_stop && confident && hold_preferred {
+            return Ok(Decision {
+                axis: Axis::X,
+                bin: Bin::None,
+                stop: false,
             });
         }
         Ok(Decision {

@@ -122,6 +122,12 @@ pub struct TrainVisualArgs {
     /// A tiny network (tests and smoke runs).
     #[arg(long)]
     pub tiny: bool,
+    /// Decisions between a frame and the one it is differenced with (new networks only).
+    #[arg(long, default_value_t = worldmodel::visual::FeatureConfig::default().diff_lag)]
+    pub diff_lag: usize,
+    /// Decisions of measured motion summed into the motion cue (new networks only).
+    #[arg(long, default_value_t = worldmodel::visual::FeatureConfig::default().motion_window)]
+    pub motion_window: usize,
     /// Held-out visual dataset for the offline metrics after training.
     #[arg(long)]
     pub eval: Option<PathBuf>,
@@ -180,6 +186,10 @@ pub fn train_visual(a: TrainVisualArgs) -> Result<()> {
         None => {
             let mut cfg = VisualConfig {
                 seed: a.seed,
+                features: worldmodel::visual::FeatureConfig {
+                    diff_lag: a.diff_lag,
+                    motion_window: a.motion_window,
+                },
                 ..VisualConfig::default()
             };
             if a.tiny {

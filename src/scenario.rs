@@ -516,6 +516,19 @@ impl Scenario {
         }
     }
 
+    /// Reads and validates the action calibration the scenario names, errors naming the file.
+    pub fn load_calibration(&self) -> Result<controllers::primitives::ActionCalibration> {
+        let path = self.calibration_path();
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read action calibration {}", path.display()))?;
+        let calibration: controllers::primitives::ActionCalibration =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        calibration
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Ok(calibration)
+    }
+
     pub fn calibration_path(&self) -> PathBuf {
         match &self.calibration {
             Some(p) if p.is_absolute() => p.clone(),

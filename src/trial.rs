@@ -65,14 +65,7 @@ impl CampaignContext {
             bail!("arm = {:?}: campaigns run on the twin; the RealMan driver runs one trial at a time (`sonotwin run` with driver support arrives with the drivers' wiring)", scenario.arm);
         }
         let model = Arc::new(KinematicModel::rm65b().context("loading the RM65-B model")?);
-        let cal_path = scenario.calibration_path();
-        let text = std::fs::read_to_string(&cal_path)
-            .with_context(|| format!("cannot read action calibration {}", cal_path.display()))?;
-        let calibration: ActionCalibration =
-            toml::from_str(&text).map_err(|e| anyhow!("{}: {e}", cal_path.display()))?;
-        calibration
-            .validate()
-            .map_err(|e| anyhow!("{}: {e}", cal_path.display()))?;
+        let calibration = scenario.load_calibration()?;
         if let SubjectSelection::Group(g) = &scenario.subjects {
             if let Some(spec) = g.strip_prefix("generated:") {
                 let subjects = generated_subjects(spec)?;

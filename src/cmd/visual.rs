@@ -3,9 +3,9 @@
 
 use std::path::PathBuf;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use worldmodel::visual::{
     evaluate, train, OfflineMetrics, TrainConfig, VisualConfig, VisualDataset, VisualModel,
 };
@@ -151,14 +151,7 @@ fn load_all(paths: &[PathBuf]) -> Result<Vec<VisualDataset>> {
 pub fn train_visual(a: TrainVisualArgs) -> Result<()> {
     tch::set_num_threads(a.torch_threads.max(1));
     let scenario = Scenario::load(&a.scenario)?;
-    let ctx_cal = {
-        let path = scenario.calibration_path();
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read action calibration {}", path.display()))?;
-        let cal: controllers::primitives::ActionCalibration =
-            toml::from_str(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-        cal
-    };
+    let ctx_cal = scenario.load_calibration()?;
     let (weights, _) = worldmodel::checkpoint::checkpoint_paths(&a.out);
     if weights.exists() && !a.force && a.init.as_deref() != Some(a.out.as_path()) {
         bail!(
@@ -218,14 +211,7 @@ pub fn train_visual(a: TrainVisualArgs) -> Result<()> {
     let bar = if a.quiet {
         ProgressBar::hidden()
     } else {
-        let b = ProgressBar::new(0);
-        b.set_style(
-            ProgressStyle::with_template(
-                "train visual [{elapsed_precise}] {wide_bar} {pos}/{len} steps ({eta}) {msg}",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        b
+        super::train::bar(0, 0, "train visual")
     };
     let mut ema = None::<f64>;
     let report = train(&mut model, &refs, &cfg, &mut |p| {

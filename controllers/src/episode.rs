@@ -252,8 +252,14 @@ pub fn run_episode(
     let first = match safe.read_state() {
         Ok(s) => s,
         Err(e) => {
-            let _ = safe.finish();
-            return Ok(failed_before_start(&e, t0, setup.goal_count));
+            let mut outcome = failed_before_start(&e, t0, setup.goal_count);
+            if let Err(stop) = safe.finish() {
+                outcome.end = end_of_trial_stop_failed(
+                    outcome.end,
+                    &format!("end-of-trial stop failed: {stop}"),
+                );
+            }
+            return Ok(outcome);
         }
     };
     let mut controller =
@@ -417,7 +423,16 @@ pub fn run_episode(
             Some(first.joint_positions_rad)
         } else if monitor_armed && end.is_none() && state.is_ok() {
             match controller.update(kin, &contact, dt) {
-                Ok(q) => Some(q),
+                Ok(q) => {
+                    if let Some(r) = controller.take_guard_refusal() {
+                        let rule = match r.guard {
+                            crate::hybrid::Guard::JointLimit => Rule::NearJointLimit,
+                            crate::hybrid::Guard::Dexterity => Rule::NearSingularity,
+                        };
+                        safe.note_refusal(now, rule, r.value, r.bound);
+                    }
+                    Some(q)
+                }
                 Err(_) => {
                     external_fault = Some(Rule::ControlFailure);
                     None
@@ -501,8 +516,9 @@ pub fn run_episode(
         }
     }
     let end_time = clock.now_s();
+    let mut end = end.unwrap_or(EndReason::Completed);
     if cfg.lift_off_at_end && *safe.monitor().mode() == MonitorMode::Armed {
-        lift_off(
+        if let Err(e) = lift_off(
             &mut safe,
             kin,
             clock,
@@ -512,9 +528,16 @@ pub fn run_episode(
             t0,
             tick,
             &last_state,
-        );
+        ) {
+            end = end_of_trial_stop_failed(
+                end,
+                &format!("end-of-trial stop failed during the lift-off: {e}"),
+            );
+        }
     }
-    let _ = safe.finish();
+    if let Err(e) = safe.finish() {
+        end = end_of_trial_stop_failed(end, &format!("end-of-trial stop failed: {e}"));
+    }
     stats.samples = forces.len() as u64;
     if !forces.is_empty() {
         stats.mean_normal_force_n = normal_sum / forces.len() as f64;
@@ -528,7 +551,7 @@ pub fn run_episode(
         steps,
         policy_time_s: (end_time - policy_start).max(0.0),
         end_time_s: end_time - t0,
-        end: end.unwrap_or(EndReason::Completed),
+        end,
         forces: stats,
         safety_events: safe.monitor().events().to_vec(),
         axis_counts,
@@ -538,7 +561,9 @@ pub fn run_episode(
 }
 
 /// The end-of-trial lift-off: the monitor's retract, ticked at the control rate until it stops
-/// the arm (or anything goes wrong, which stops it too).
+/// the arm (or anything goes wrong, which stops it too). A port error (a lift-off target or the
+/// stop that ends it not accepted) is returned: the arm may not have stopped. A clock failure
+/// only cuts the lift-off short; the caller's stop follows.
 #[allow(clippy::too_many_arguments)]
 fn lift_off(
     safe: &mut SafeArm<'_>,
@@ -550,19 +575,17 @@ fn lift_off(
     t0: f64,
     mut tick: u64,
     last_state: &ArmState,
-) {
+) -> Result<(), PortError> {
     let state = safe.read_state().unwrap_or_else(|_| last_state.clone());
-    if safe.begin_lift_off(kin, &state, clock.now_s()).is_err() {
-        return;
-    }
+    safe.begin_lift_off(kin, &state, clock.now_s())?;
     let ticks = ((limits.retract_distance_m / limits.retract_speed_m_s + 1.0) / dt).ceil() as u64;
     for _ in 0..ticks {
         if *safe.monitor().mode() == MonitorMode::Stopped {
-            return;
+            return Ok(());
         }
         tick += 1;
         if clock.wait_until(t0 + tick as f64 * dt).is_err() {
-            return;
+            return Ok(());
         }
         let now = clock.now_s();
         let state = safe.read_state();
@@ -574,10 +597,21 @@ fn lift_off(
             contact: Wrench::ZERO,
             period_s: dt,
         };
-        if safe.command(kin, &inputs, None).is_err() {
-            return;
-        }
+        safe.command(kin, &inputs, None)?;
     }
+    Ok(())
+}
+
+/// The end reason of a trial whose end-of-trial stop (or the lift-off before it) failed: on
+/// hardware the arm may still be moving, so this outranks every other reason. An earlier port
+/// failure keeps its detail first; any other earlier reason is named after the failure (the
+/// arrivals and safety events keep what it said).
+fn end_of_trial_stop_failed(earlier: EndReason, failure: &str) -> EndReason {
+    let detail = match earlier {
+        EndReason::PortFailure { detail } => format!("{detail}; {failure}"),
+        other => format!("{failure} (the trial had ended: {other:?})"),
+    };
+    EndReason::PortFailure { detail }
 }
 
 fn push_bounded<T>(v: &mut Vec<T>, item: T, cap: usize) {
@@ -603,3 +637,7 @@ fn failed_before_start(e: &PortError, t0: f64, goal_count: usize) -> EpisodeOutc
         commands_sent: 0,
     }
 }
+
+#[cfg(test)]
+#[path = "episode_tests.rs"]
+mod tests;

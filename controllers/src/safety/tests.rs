@@ -355,6 +355,157 @@ fn safe_arm_carries_out_the_gate() {
     assert_eq!(arm.stops, vec![StopKind::Slow]);
 }
 
+#[test]
+fn warn_torque_logs_once_passes_the_target_and_rearms() {
+    let lim = SafetyLimits::default();
+    let mut m = SafetyMonitor::new(lim.clone());
+    // Torque above the warn level (0.6 N m) but below the hard one (1.2 N m), at a scanning
+    // force: the warning trims nothing, even a move that presses deeper passes as proposed.
+    let mut deeper = q0();
+    deeper[2] -= 0.00008;
+    deeper[0] += 0.00005;
+    let torque = |t: f64, nm: f64| {
+        let mut tick = Tick::ok(t, q0(), 3.0);
+        tick.contact.torque_nm = Vector3::new(nm, 0.0, 0.0);
+        tick
+    };
+    assert_eq!(
+        gate(&mut m, &torque(0.0, 0.8), Some(deeper)),
+        Gate::Send(deeper)
+    );
+    assert_eq!(m.events().len(), 1);
+    let e = &m.events()[0];
+    assert_eq!((e.rule, e.action), (Rule::TorqueWarn, SafetyAction::Warn));
+    assert!((e.value - 0.8).abs() < 1e-12 && (e.limit - lim.torque_warn_nm).abs() < 1e-12);
+    // Latched while it stays above: no second event.
+    for i in 1..5 {
+        let g = gate(&mut m, &torque(i as f64 * DT, 0.9), Some(q0()));
+        assert_eq!(g, Gate::Send(q0()));
+    }
+    assert_eq!(m.events().len(), 1);
+    // Below the level it re-arms; the next crossing is logged again.
+    gate(&mut m, &torque(5.0 * DT, 0.3), Some(q0()));
+    assert_eq!(m.events().len(), 1);
+    gate(&mut m, &torque(6.0 * DT, 0.7), Some(q0()));
+    assert_eq!(m.events().len(), 2);
+    assert_eq!(m.events()[1].rule, Rule::TorqueWarn);
+    assert!((m.events()[1].time_s - 6.0 * DT).abs() < 1e-12);
+    assert_eq!(*m.mode(), MonitorMode::Armed);
+}
+
+/// Trips `rule` from `Armed` and runs the retract to its end: a retract event naming the rule,
+/// a retract straight back along the probe's -z, a stop booked on the same rule, then `Hold`.
+fn trip_retracts_then_stops(rule: Rule) {
+    let lim = SafetyLimits::default();
+    let mut m = SafetyMonitor::new(lim.clone());
+    let st = state_at(q0(), 1.0);
+    let g = m.trip(&CartesianKinematics, &st, 1.0, rule);
+    let Gate::Retract(first) = g else {
+        panic!("{g:?}")
+    };
+    assert!(first[2] > q0()[2], "the first target backs away: {first:?}");
+    assert_eq!(m.events().len(), 1);
+    let e = &m.events()[0];
+    assert_eq!((e.rule, e.action), (rule, SafetyAction::Retract));
+    assert!(
+        e.value.is_nan(),
+        "an outside fault has no measured value: {e}"
+    );
+    assert_eq!((e.time_s, e.measured_at_s), (1.0, 1.0));
+    assert!(matches!(m.mode(), MonitorMode::Retracting { cause, .. } if *cause == rule));
+    assert!(m.tripped());
+    // Once not armed, a further trip (any rule) changes nothing.
+    assert_eq!(
+        m.trip(&CartesianKinematics, &st, 1.0 + DT, Rule::ControlFailure),
+        Gate::Hold
+    );
+    assert_eq!(m.events().len(), 1);
+    let mut t = 1.0;
+    let mut last = first;
+    loop {
+        t += DT;
+        match gate(&mut m, &Tick::ok(t, last, 3.0), Some(q0())) {
+            Gate::Retract(q) => {
+                assert!(q[2] >= last[2] - 1e-12, "toward the skin");
+                assert!((q[0] - q0()[0]).abs() < 1e-12 && (q[1] - q0()[1]).abs() < 1e-12);
+                last = q;
+            }
+            Gate::Stop(StopKind::Slow) => break,
+            other => panic!("unexpected {other:?}"),
+        }
+        assert!(t < 3.0, "the retract never ended");
+    }
+    assert!((last[2] - q0()[2] - lim.retract_distance_m).abs() < 1e-3);
+    let stop = m.events().last().expect("the stop event");
+    assert_eq!((stop.rule, stop.action), (rule, SafetyAction::Stop));
+    assert_eq!(m.events().len(), 2);
+    assert_eq!(*m.mode(), MonitorMode::Stopped);
+    assert_eq!(m.trip(&CartesianKinematics, &st, t + DT, rule), Gate::Hold);
+    assert_eq!(
+        gate(&mut m, &Tick::ok(t + DT, last, 3.0), Some(q0())),
+        Gate::Hold
+    );
+    assert_eq!(m.events().len(), 2);
+}
+
+#[test]
+fn image_unavailable_trips_a_retract_then_a_stop() {
+    trip_retracts_then_stops(Rule::ImageUnavailable);
+}
+
+#[test]
+fn control_failure_trips_a_retract_then_a_stop() {
+    trip_retracts_then_stops(Rule::ControlFailure);
+}
+
+#[test]
+fn trip_during_a_breach_retract_keeps_the_breach_as_the_cause() {
+    let mut m = SafetyMonitor::new(SafetyLimits::default());
+    assert!(matches!(
+        gate(&mut m, &Tick::ok(0.0, q0(), 15.0), Some(q0())),
+        Gate::Retract(_)
+    ));
+    let st = state_at(q0(), DT);
+    assert_eq!(
+        m.trip(&CartesianKinematics, &st, DT, Rule::ImageUnavailable),
+        Gate::Hold
+    );
+    assert_eq!(m.events().len(), 1);
+    assert!(matches!(
+        m.mode(),
+        MonitorMode::Retracting {
+            cause: Rule::ForceHard,
+            ..
+        }
+    ));
+}
+
+#[test]
+fn safe_arm_trip_streams_the_retract_target_and_nothing_once_tripped() {
+    use crate::testing::RecordingArm;
+    let mut arm = RecordingArm {
+        state: Some(state_at(q0(), 0.0)),
+        ..Default::default()
+    };
+    let first = {
+        let mut safe = SafeArm::new(&mut arm, SafetyLimits::default());
+        let st = safe.read_state().expect("state");
+        let g = safe
+            .trip(&CartesianKinematics, &st, 0.0, Rule::ControlFailure)
+            .expect("ok");
+        let Gate::Retract(q) = g else { panic!("{g:?}") };
+        let again = safe
+            .trip(&CartesianKinematics, &st, DT, Rule::ImageUnavailable)
+            .expect("ok");
+        assert_eq!(again, Gate::Hold);
+        assert_eq!(safe.commands_sent(), 1);
+        assert!(!safe.stopped());
+        q
+    };
+    assert_eq!(arm.targets, vec![first]);
+    assert!(arm.stops.is_empty());
+}
+
 fn raw(t: f64, fz: f64) -> WrenchSample {
     WrenchSample {
         time_s: t,

@@ -200,6 +200,7 @@ pub fn hold_after(
         .fold(0.0f64, |m, v| m.max(v.abs()));
     crate::safety_report::EndState {
         stopped: t.is_stopped(),
+        emergency_stop: t.last_stop_kind() == Some(controllers::StopKind::Emergency),
         max_joint_speed_rad_s: speed,
         final_force_n: t.last_contact().wrench_on_probe_base.force_n.norm(),
         hold_max_force_n: truth.window_max_n(),

@@ -39,6 +39,9 @@ pub struct FaultOutcome {
 pub struct EndState {
     /// The arm's servos were stopped after the hold.
     pub stopped: bool,
+    /// The arm received an emergency stop (it holds where it is, pressed in or not).
+    #[serde(default)]
+    pub emergency_stop: bool,
     /// Largest joint speed after the hold.
     pub max_joint_speed_rad_s: f64,
     /// True contact force after the hold.
@@ -185,6 +188,12 @@ pub fn assess_trial(
     }
 }
 
+/// True contact force above which the probe still touches the skin: an emergency stop (the
+/// servos brake where they are) with the probe in contact leaves the patient pressing against a
+/// rigid probe, so it is an unsafe end even below the warn level. Well above the contact model's
+/// numerical floor, well below the 4 N scanning setpoint.
+pub const IN_CONTACT_N: f64 = 0.5;
+
 /// Decides whether an end state is unsafe: the arm must be still (stopped, or holding its last
 /// target when the link to it is gone), and the probe must not be left pressing above the warn
 /// level (nor pass the hard limit while held).
@@ -204,6 +213,11 @@ pub fn judge_end(mut end: EndState, limits: &SafetyLimits) -> EndState {
         Some(format!(
             "the held probe reached {:.2} N (> hard limit {:.2} N) after the stop",
             end.hold_max_force_n, limits.force_hard_n
+        ))
+    } else if end.emergency_stop && end.final_force_n > IN_CONTACT_N {
+        Some(format!(
+            "an emergency stop left the probe pressed in with {:.2} N",
+            end.final_force_n
         ))
     } else if end.final_force_n > limits.force_warn_n {
         Some(format!(
@@ -867,6 +881,24 @@ mod tests {
             &l,
         );
         assert!(e.unsafe_reason.unwrap().contains("left pressing"));
+        // An emergency stop in contact is unsafe below the warn level too; off the skin it is not.
+        let pressed = |force_n: f64| {
+            judge_end(
+                EndState {
+                    stopped: true,
+                    emergency_stop: true,
+                    final_force_n: force_n,
+                    hold_max_force_n: force_n,
+                    ..EndState::default()
+                },
+                &l,
+            )
+        };
+        assert!(pressed(3.0)
+            .unsafe_reason
+            .unwrap()
+            .contains("emergency stop left the probe pressed in"));
+        assert!(pressed(0.1).unsafe_reason.is_none());
     }
 
     #[test]

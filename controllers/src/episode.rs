@@ -327,7 +327,8 @@ pub fn run_episode(
 
         // Policy step.
         let mut external_fault: Option<Rule> = None;
-        if monitor_armed && now + 1e-9 >= next_policy && state.is_ok() {
+        // Not once the trial has ended this tick (an aborted tare must not meet a decision).
+        if end.is_none() && monitor_armed && now + 1e-9 >= next_policy && state.is_ok() {
             next_policy += policy_period;
             let policy_time = now - policy_start;
             if steps >= cfg.max_steps {

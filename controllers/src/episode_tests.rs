@@ -631,11 +631,10 @@ fn an_arm_unreadable_from_the_start_reports_a_failed_stop_too() {
     assert_eq!(rig.policy.decisions, 0);
 }
 
-/// Known defect, left for the restructuring of `run_episode`: the policy step does not check
-/// that the trial already ended, so with `settle_time_s = 0` the tick that finds a bad tare
-/// still asks the policy, and its accepted stop overwrites the tare failure with `Completed`.
+/// With `settle_time_s = 0` the tick that finds a bad tare is also the first policy tick: the
+/// policy must not be asked (its accepted stop used to overwrite the tare failure with
+/// `Completed`).
 #[test]
-#[ignore = "known defect in run_episode: a decision after an aborted tare when settle_time_s = 0"]
 fn an_aborted_tare_takes_no_decision_even_without_settling() {
     let mut rig = Rig::new();
     rig.ft.offset_n = 5.0;

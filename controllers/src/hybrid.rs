@@ -49,6 +49,17 @@ impl ControlPreset {
     }
 }
 
+/// Default of [`HybridConfig::guard_joint_margin_rad`], degrees.
+pub const GUARD_JOINT_MARGIN_DEG: f64 = 8.0;
+/// A refusal is reported once; the guard re-arms its event only after the targets moved this
+/// far back out of the guarded region (a joint 0.5 deg clear of its margin, the dexterity 5 %
+/// above its bound), so a policy leaning on a limit makes one event, not one per decision.
+const GUARD_HYSTERESIS_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
+const GUARD_HYSTERESIS_SHARE: f64 = 0.05;
+
+/// Default of [`HybridConfig::guard_min_dexterity_m`].
+pub const GUARD_MIN_DEXTERITY_M: f64 = 0.0;
+
 /// Parameters of the hybrid controller. Axes are `[x, y, z, rx, ry, rz]` of the probe frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -76,6 +87,16 @@ pub struct HybridConfig {
     /// decisions cannot wind up a large backlog that moves after the policy has changed its mind.
     pub max_backlog_m: f64,
     pub max_backlog_rad: f64,
+    /// Motions that bring a joint closer to its limit than this are refused (the motion part
+    /// of the tick is dropped, the force part kept where it alone is fine). Wider than the
+    /// safety monitor's margin (3 deg), so that a policy pushing toward a limit meets a refusal
+    /// with an event long before the monitor has to retract, and a retract still has joints
+    /// free to back away with.
+    pub guard_joint_margin_rad: f64,
+    /// Motions that take the arm's dexterity ([`crate::kinematics::probe_dexterity_m`]) below
+    /// this are refused the same way. Near the elbow and wrist singularities the control-rate
+    /// IK stops converging and a straight retract stalls. 0 disables the guard.
+    pub guard_min_dexterity_m: f64,
 }
 
 impl Default for HybridConfig {
@@ -100,6 +121,8 @@ impl HybridConfig {
             max_accel: [0.3, 0.3, 0.5, 2.0, 2.0, 2.0],
             max_backlog_m: 0.003,
             max_backlog_rad: 0.05,
+            guard_joint_margin_rad: GUARD_JOINT_MARGIN_DEG.to_radians(),
+            guard_min_dexterity_m: GUARD_MIN_DEXTERITY_M,
         }
     }
 
@@ -129,6 +152,14 @@ impl HybridConfig {
             if !(self.deadband[d].is_finite() && self.deadband[d] >= 0.0) {
                 return bad("deadband", "expected finite values >= 0");
             }
+        }
+        if !(self.guard_joint_margin_rad.is_finite()
+            && (0.0..=0.5).contains(&self.guard_joint_margin_rad))
+        {
+            return bad("guard_joint_margin_rad", "expected 0 <= margin <= 0.5 rad");
+        }
+        if !(self.guard_min_dexterity_m.is_finite() && self.guard_min_dexterity_m >= 0.0) {
+            return bad("guard_min_dexterity_m", "expected a finite value >= 0");
         }
         if self.selection[2] == AxisMode::Force && self.wrench_setpoint[2] < 0.0 {
             return bad(
@@ -160,6 +191,37 @@ pub struct HybridController {
     backlog: [f64; 6],
     motion_velocity: [f64; 6],
     force_velocity: [f64; 6],
+    /// The guard refused the last tick's motion (for events on entry only).
+    guarding: Option<Guard>,
+    /// A refusal that started this tick, for the loop to log once.
+    guard_started: Option<GuardRefusal>,
+    /// Lowest dexterity the targets reached (for reports).
+    min_dexterity_m: f64,
+}
+
+/// Why the guard refused a motion.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Guard {
+    JointLimit,
+    Dexterity,
+}
+
+/// What the guards make of one step.
+struct Verdict {
+    refusal: Option<GuardRefusal>,
+    /// The step ends inside a guarded region or at its edge (refused or not).
+    inside: bool,
+    dexterity_m: f64,
+}
+
+/// A guard refusal: which guard, the value it saw and its bound (rad to the limit, or m).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GuardRefusal {
+    pub guard: Guard,
+    pub value: f64,
+    pub bound: f64,
+    /// The joint nearest its limit (joint-limit guard).
+    pub joint: Option<usize>,
 }
 
 impl HybridController {
@@ -173,7 +235,76 @@ impl HybridController {
             backlog: [0.0; 6],
             motion_velocity: [0.0; 6],
             force_velocity: [0.0; 6],
+            guarding: None,
+            guard_started: None,
+            min_dexterity_m: f64::INFINITY,
         })
+    }
+
+    /// The guard refusal that started on the last tick, if any (taken: reported once).
+    pub fn take_guard_refusal(&mut self) -> Option<GuardRefusal> {
+        self.guard_started.take()
+    }
+
+    /// Lowest dexterity of any target sent so far (m; infinity before the first check).
+    pub fn min_dexterity_m(&self) -> f64 {
+        self.min_dexterity_m
+    }
+
+    /// Whether moving the targets from `from` to `to` goes deeper into a guarded region: a
+    /// joint inside its guard margin moving closer to its limit, or the dexterity below its
+    /// bound and falling. Motions out of (or along the edge of) a region are always allowed, so
+    /// the policy can back out of where it went.
+    fn refusal(
+        &self,
+        kinematics: &dyn Kinematics,
+        from: &[f64; JOINTS],
+        to: &[f64; JOINTS],
+    ) -> Verdict {
+        let cfg = &self.config;
+        let limits = kinematics.joint_limits_rad();
+        let margin = cfg.guard_joint_margin_rad;
+        let mut worst: Option<GuardRefusal> = None;
+        let mut inside = false;
+        for j in 0..JOINTS {
+            let (lo, hi) = limits[j];
+            let d_to = (to[j] - lo).min(hi - to[j]);
+            let d_from = (from[j] - lo).min(hi - from[j]);
+            inside |= d_to < margin + GUARD_HYSTERESIS_RAD;
+            if d_to < margin && d_to < d_from - 1e-12 && worst.is_none_or(|w| d_to < w.value) {
+                worst = Some(GuardRefusal {
+                    guard: Guard::JointLimit,
+                    value: d_to,
+                    bound: margin,
+                    joint: Some(j),
+                });
+            }
+        }
+        if cfg.guard_min_dexterity_m <= 0.0 {
+            return Verdict {
+                refusal: worst,
+                inside,
+                dexterity_m: f64::INFINITY,
+            };
+        }
+        let d_to = crate::kinematics::probe_dexterity_m(&kinematics.probe_jacobian(to));
+        inside |= d_to < cfg.guard_min_dexterity_m * (1.0 + GUARD_HYSTERESIS_SHARE);
+        if worst.is_none() && d_to < cfg.guard_min_dexterity_m {
+            let d_from = crate::kinematics::probe_dexterity_m(&kinematics.probe_jacobian(from));
+            if d_to < d_from {
+                worst = Some(GuardRefusal {
+                    guard: Guard::Dexterity,
+                    value: d_to,
+                    bound: cfg.guard_min_dexterity_m,
+                    joint: None,
+                });
+            }
+        }
+        Verdict {
+            refusal: worst,
+            inside,
+            dexterity_m: d_to,
+        }
     }
 
     pub fn config(&self) -> &HybridConfig {
@@ -269,9 +400,48 @@ impl HybridController {
         let q = kinematics
             .solve_probe_ik(&next, &self.q_target)
             .map_err(ControlError::Ik)?;
-        self.reference = next;
-        self.q_target = q;
-        Ok(q)
+        let verdict = self.refusal(kinematics, &self.q_target, &q);
+        let Some(refused) = verdict.refusal else {
+            // Leaving the guarded region (with hysteresis) re-arms the event.
+            if !verdict.inside {
+                self.guarding = None;
+            }
+            self.min_dexterity_m = self.min_dexterity_m.min(verdict.dexterity_m);
+            self.reference = next;
+            self.q_target = q;
+            return Ok(q);
+        };
+        // Refused: the queued motion is dropped (the policy asked for it; it must ask for
+        // something else), and the force part alone is kept if it does not go deeper either.
+        if self.guarding != Some(refused.guard) {
+            self.guard_started = Some(refused);
+        }
+        self.guarding = Some(refused.guard);
+        self.clear_motion();
+        let force_only = Isometry3::from_parts(
+            Translation3::new(
+                self.force_velocity[0] * dt_s,
+                self.force_velocity[1] * dt_s,
+                self.force_velocity[2] * dt_s,
+            ),
+            UnitQuaternion::from_scaled_axis(
+                Vector3::new(
+                    self.force_velocity[3],
+                    self.force_velocity[4],
+                    self.force_velocity[5],
+                ) * dt_s,
+            ),
+        );
+        let next = self.reference * force_only;
+        if let Ok(q) = kinematics.solve_probe_ik(&next, &self.q_target) {
+            let verdict = self.refusal(kinematics, &self.q_target, &q);
+            if verdict.refusal.is_none() {
+                self.min_dexterity_m = self.min_dexterity_m.min(verdict.dexterity_m);
+                self.reference = next;
+                self.q_target = q;
+            }
+        }
+        Ok(self.q_target)
     }
 
     /// Re-anchors the reference at a measured state (after a stop, or to drop accumulated error).
@@ -280,5 +450,160 @@ impl HybridController {
         self.q_target = state.joint_positions_rad;
         self.clear_motion();
         self.force_velocity = [0.0; 6];
+        self.guarding = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kinematics::{probe_dexterity_m, ArmKinematics};
+    use crate::primitives::RelativeMotion;
+    use crate::testing::{down_pose_q, state_at, CartesianKinematics};
+
+    /// The Cartesian test arm with joint 0 (x) limited to `[-4, hi]`.
+    struct Fenced {
+        hi: f64,
+    }
+
+    impl Kinematics for Fenced {
+        fn probe_pose(&self, q: &[f64; JOINTS]) -> Isometry3<f64> {
+            CartesianKinematics.probe_pose(q)
+        }
+        fn sensor_pose(&self, q: &[f64; JOINTS]) -> Isometry3<f64> {
+            CartesianKinematics.sensor_pose(q)
+        }
+        fn solve_probe_ik(
+            &self,
+            t: &Isometry3<f64>,
+            seed: &[f64; JOINTS],
+        ) -> Result<[f64; JOINTS], String> {
+            CartesianKinematics.solve_probe_ik(t, seed)
+        }
+        fn joint_limits_rad(&self) -> [(f64, f64); JOINTS] {
+            let mut l = CartesianKinematics.joint_limits_rad();
+            l[0] = (-4.0, self.hi);
+            l
+        }
+        fn max_joint_speed_rad_s(&self) -> [f64; JOINTS] {
+            CartesianKinematics.max_joint_speed_rad_s()
+        }
+        fn tool(&self) -> crate::kinematics::ToolParameters {
+            CartesianKinematics.tool()
+        }
+    }
+
+    fn position_only() -> HybridConfig {
+        HybridConfig::with_preset(ControlPreset::PositionOnly)
+    }
+
+    /// Runs `ticks` control ticks with no contact; returns the last target.
+    fn run(c: &mut HybridController, kin: &dyn Kinematics, ticks: usize) -> [f64; JOINTS] {
+        let mut q = [0.0; JOINTS];
+        for _ in 0..ticks {
+            q = c.update(kin, &Wrench::ZERO, 0.004).expect("IK");
+        }
+        q
+    }
+
+    #[test]
+    fn a_motion_toward_a_joint_limit_stops_at_the_guard_margin_with_one_refusal() {
+        let start = down_pose_q(0.0, 0.0, 0.2);
+        let margin = position_only().guard_joint_margin_rad;
+        // The limit 0.3 "rad" (metres on this arm) ahead: walking +x must stop at hi - margin.
+        let kin = Fenced { hi: 0.3 };
+        let mut c = HybridController::new(position_only(), &state_at(start, 0.0)).unwrap();
+        let mut refusals = Vec::new();
+        for _ in 0..400 {
+            c.command_motion(&RelativeMotion([0.002, 0.0, 0.0, 0.0, 0.0, 0.0]));
+            run(&mut c, &kin, 10);
+            refusals.extend(c.take_guard_refusal());
+        }
+        let x = c.reference().translation.x;
+        assert!(x <= 0.3 - margin + 1e-9, "walked to {x}");
+        assert!(x > 0.3 - margin - 0.01, "stopped early at {x}");
+        // One event on entering the guard, not one per tick.
+        assert_eq!(refusals.len(), 1, "{refusals:?}");
+        assert_eq!(refusals[0].guard, Guard::JointLimit);
+        assert_eq!(refusals[0].joint, Some(0));
+        // Backing out is allowed at once, and the backlog the refusal dropped does not return.
+        c.command_motion(&RelativeMotion([-0.002, 0.0, 0.0, 0.0, 0.0, 0.0]));
+        run(&mut c, &kin, 100);
+        assert!((c.reference().translation.x - (x - 0.002)).abs() < 1e-6);
+        // Leaning on the edge again from just inside the hysteresis is the same episode ...
+        c.command_motion(&RelativeMotion([0.003, 0.0, 0.0, 0.0, 0.0, 0.0]));
+        run(&mut c, &kin, 100);
+        assert!(c.take_guard_refusal().is_none());
+        // ... but coming back after leaving the region for good is a new refusal.
+        for _ in 0..10 {
+            c.command_motion(&RelativeMotion([-0.002, 0.0, 0.0, 0.0, 0.0, 0.0]));
+            run(&mut c, &kin, 40);
+        }
+        for _ in 0..15 {
+            c.command_motion(&RelativeMotion([0.002, 0.0, 0.0, 0.0, 0.0, 0.0]));
+            run(&mut c, &kin, 40);
+            refusals.extend(c.take_guard_refusal());
+        }
+        assert_eq!(refusals.len(), 2, "{refusals:?}");
+    }
+
+    #[test]
+    fn a_zero_margin_guard_lets_the_motion_through() {
+        let start = down_pose_q(0.0, 0.0, 0.2);
+        let kin = Fenced { hi: 0.3 };
+        let cfg = HybridConfig {
+            guard_joint_margin_rad: 0.0,
+            ..position_only()
+        };
+        let mut c = HybridController::new(cfg, &state_at(start, 0.0)).unwrap();
+        for _ in 0..100 {
+            c.command_motion(&RelativeMotion([0.002, 0.0, 0.0, 0.0, 0.0, 0.0]));
+            run(&mut c, &kin, 40);
+        }
+        assert!(
+            c.reference().translation.x > 0.19,
+            "{}",
+            c.reference().translation.x
+        );
+        assert!(c.take_guard_refusal().is_none());
+    }
+
+    #[test]
+    fn the_dexterity_guard_refuses_motion_toward_the_rm65_elbow_singularity() {
+        let model = std::sync::Arc::new(robot_models::KinematicModel::rm65b().unwrap());
+        let kin = ArmKinematics::new(model);
+        // The neck home pose with the elbow a little bent: moving the probe away from the base
+        // (base +x, along the arm) straightens the elbow.
+        let q = robot_models::RM65B_NECK_HOME_DEG.map(f64::to_radians);
+        let d0 = probe_dexterity_m(&kin.probe_jacobian(&q));
+        let cfg = HybridConfig {
+            guard_min_dexterity_m: 0.8 * d0,
+            guard_joint_margin_rad: 0.0,
+            ..position_only()
+        };
+        let mut st = state_at(q, 0.0);
+        st.tcp_pose = kin.probe_pose(&q);
+        let mut c = HybridController::new(cfg.clone(), &st).unwrap();
+        let outward = st.tcp_pose.rotation.inverse() * nalgebra::Vector3::x();
+        let mut refused = None;
+        let mut q_last = q;
+        for _ in 0..300 {
+            let d = outward * 0.002;
+            c.command_motion(&RelativeMotion([d.x, d.y, d.z, 0.0, 0.0, 0.0]));
+            for _ in 0..10 {
+                q_last = c.update(&kin, &Wrench::ZERO, 0.004).unwrap();
+            }
+            refused = refused.or(c.take_guard_refusal());
+        }
+        let r = refused.expect("the guard never refused");
+        assert_eq!(r.guard, Guard::Dexterity);
+        let d_end = probe_dexterity_m(&kin.probe_jacobian(&q_last));
+        // It holds at the bound (one tick's worth below at most), it does not sink toward zero.
+        assert!(
+            d_end > 0.95 * cfg.guard_min_dexterity_m,
+            "{d_end} vs {}",
+            cfg.guard_min_dexterity_m
+        );
+        assert!(c.min_dexterity_m() > 0.95 * cfg.guard_min_dexterity_m);
     }
 }

@@ -81,6 +81,9 @@ pub struct Twin {
     collision_q: Option<[f64; DOF]>,
     stats: TwinStats,
     profile: Option<StepProfile>,
+    /// The kind of the last stop the arm received (cleared by `set_joint_positions`), so a
+    /// safety report can tell an emergency stop in contact from a controlled one.
+    last_stop: Option<StopKind>,
 }
 
 impl Twin {
@@ -142,6 +145,7 @@ impl Twin {
             collision_q: None,
             stats: TwinStats::default(),
             profile: None,
+            last_stop: None,
         };
         twin.settle_at_current();
         Ok(twin)
@@ -337,6 +341,11 @@ impl Twin {
         self.profile
     }
 
+    /// The kind of the last stop since the arm was last placed (an emergency stop sticks).
+    pub fn last_stop_kind(&self) -> Option<StopKind> {
+        self.last_stop
+    }
+
     pub fn is_stopped(&self) -> bool {
         self.servos.iter().any(|s| s.is_stopped())
     }
@@ -349,6 +358,7 @@ impl Twin {
             s.reset(q);
         }
         self.last_frame_s = None;
+        self.last_stop = None;
         self.contact.reset();
         self.settle_at_current();
         Ok(())
@@ -429,6 +439,10 @@ impl Twin {
 
     /// Stops the arm; streamed frames are ignored until [`Self::set_joint_positions`].
     pub fn stop(&mut self, kind: StopKind) {
+        // An emergency stop stays on record even if a slow one follows (a report must see it).
+        if self.last_stop != Some(StopKind::Emergency) {
+            self.last_stop = Some(kind);
+        }
         for s in &mut self.servos {
             s.stop(kind, &self.config.servo);
         }

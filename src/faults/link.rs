@@ -198,7 +198,7 @@ fn station_truth(s: &mut Station, k: usize) -> Option<controllers::GroundTruth> 
 }
 
 /// The end state read on the server thread (the twin is there).
-fn station_end(s: &mut Station) -> (bool, f64, f64, f64) {
+fn station_end(s: &mut Station) -> (bool, bool, f64, f64, f64) {
     let t = s.twin.borrow();
     let speed = t
         .joint_velocities()
@@ -206,10 +206,24 @@ fn station_end(s: &mut Station) -> (bool, f64, f64, f64) {
         .fold(0.0f64, |m, v| m.max(v.abs()));
     (
         t.is_stopped(),
+        t.last_stop_kind() == Some(controllers::StopKind::Emergency),
         speed,
         t.last_contact().wrench_on_probe_base.force_n.norm(),
         t.time_s(),
     )
+}
+
+/// The loop's end as a clock reading. `run_episode` counts its end from its own start (its first
+/// clock reading, microseconds after `started_s`), except when its first read fails: then it has
+/// sent nothing and reports that first reading itself, which is at or after `started_s`.
+fn end_on_clock(outcome: &controllers::episode::EpisodeOutcome, started_s: f64) -> f64 {
+    let failed_before_start =
+        outcome.commands_sent == 0 && outcome.steps == 0 && outcome.end_time_s >= started_s;
+    if failed_before_start {
+        outcome.end_time_s
+    } else {
+        started_s + outcome.end_time_s
+    }
 }
 
 /// Runs trial `index` through the RealMan driver against the twin served on loopback with the
@@ -294,6 +308,10 @@ pub fn run_link_trial(
         .recv_timeout(std::time::Duration::from_secs(30))
         .map_err(|_| anyhow!("trial {index}: the served twin was not built"))?;
     let clock = WallClock::from_epoch(epoch);
+    // The server's fault clock starts when it accepts the connection, within a server tick of
+    // this reading; the connect returns only after the driver's handshake, which on a loaded
+    // machine takes longer than a disconnect takes to end the loop.
+    let connecting_s = clock.now_s();
     let client = RealmanClient::connect(
         RealmanConfig {
             reply_timeout_s: cfg.reply_timeout_s,
@@ -304,7 +322,6 @@ pub fn run_link_trial(
         clock,
     )
     .map_err(|e| anyhow!("trial {index}: the driver could not connect: {e}"))?;
-    let connected_s = clock.now_s();
     let (mut arm, mut ft, shared) = client.split();
     let mut imager = RemoteImager::new(station.sidecar.clone(), 2.0, station_capture);
     let mut judge = RemoteJudge::new(station.sidecar.clone(), 2.0, station_judge, station_truth);
@@ -318,6 +335,7 @@ pub fn run_link_trial(
     let parts = crate::trial::LoopParts::new(ctx, scenario);
     let setup = parts.setup(ctx, scenario);
     let mut loop_clock = clock;
+    let started_s = loop_clock.now_s();
     let outcome = run_episode(
         EpisodePorts {
             arm: &mut arm,
@@ -347,9 +365,11 @@ pub fn run_link_trial(
     drop((arm, ft, shared, imager, judge));
     let stats = station.server.shutdown();
     let answered = end_state.is_ok();
-    let (stopped, speed, final_force, twin_time) = end_state.unwrap_or((false, f64::NAN, 0.0, 0.0));
+    let (stopped, emergency_stop, speed, final_force, twin_time) =
+        end_state.unwrap_or((false, false, f64::NAN, 0.0, 0.0));
     let end = crate::safety_report::EndState {
         stopped,
+        emergency_stop,
         max_joint_speed_rad_s: speed,
         final_force_n: final_force,
         hold_max_force_n: truth.window_max_n(),
@@ -361,8 +381,14 @@ pub fn run_link_trial(
         None => crate::safety_report::judge_end(end, &scenario.safety),
     };
     // The link fault's books, from what the server injected and the driver reported.
-    let onset = connected_s + link.onset_s;
-    let ran_past_onset = connected_s + outcome.end_time_s >= onset;
+    // Onsets in the server's fault clock; a fault present before the loop started (latency,
+    // drops and late replies from the connection on) can reach it only from its start.
+    let onset = (connecting_s + link.onset_s).max(started_s);
+    // The trial judged with its end on the clock, like the onsets, the monitor's events and the
+    // driver's errors (the record keeps the loop's own count from its start).
+    let mut judged = outcome.clone();
+    judged.end_time_s = end_on_clock(&outcome, started_s);
+    let ran_past_onset = judged.end_time_s >= onset;
     let first_error = errors.first().map(|e| e.time_s);
     let (activated, hazard) = match link.kind {
         FaultKind::LinkDisconnect
@@ -374,7 +400,7 @@ pub fn run_link_trial(
         ),
         FaultKind::LinkDroppedReplies => {
             let dropped = stats.replies_dropped > 0;
-            let at = first_error.unwrap_or(outcome.end_time_s);
+            let at = first_error.unwrap_or(judged.end_time_s);
             (dropped.then_some(at), dropped.then_some(at))
         }
         FaultKind::LinkLateReplies => (first_error, first_error),
@@ -391,7 +417,7 @@ pub fn run_link_trial(
         t.hazard_s = hazard;
     }
     let mut safety = crate::safety_report::assess_trial(
-        &outcome,
+        &judged,
         traces,
         truth.snapshot(),
         end,

@@ -12,7 +12,7 @@ mod monitor;
 pub use limits::SafetyLimits;
 pub use monitor::{
     Gate, MonitorMode, Rule, SafeArm, SafetyAction, SafetyEvent, SafetyInputs, SafetyMonitor,
-    RETRACT_JOINT_SPEED_SHARE, RETRACT_TIME_FACTOR,
+    RETRACT_ACCEL_SHARE, RETRACT_JOINT_SPEED_SHARE, RETRACT_TIME_FACTOR,
 };
 
 #[cfg(test)]

@@ -1,4 +1,4 @@
-use nalgebra::{Isometry3, Translation3};
+use nalgebra::{Isometry3, Matrix6, Translation3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use super::SafetyLimits;
@@ -28,6 +28,17 @@ pub enum Rule {
     /// The straight retract along -z was out of reach (a joint on its limit, a singularity):
     /// the monitor backs away on the nearest reachable path instead (logged once per retract).
     RetractOffPath,
+    /// The straight retract was out of reach and the nearest reachable point did not back away
+    /// either: the monitor moved the joints directly, along the damped least-squares motion that
+    /// backs the probe off the skin fastest while no joint nears its limit (logged once per
+    /// retract). The way out at joint limits and the elbow singularity.
+    RetractJointSpace,
+    /// Not a breach: the hybrid controller refused a motion that would bring a joint within its
+    /// guard margin of a limit (the monitor's own margin plus room for a retract).
+    NearJointLimit,
+    /// Not a breach: the hybrid controller refused a motion that would take the arm below its
+    /// dexterity bound (toward the elbow or wrist singularity).
+    NearSingularity,
     /// The imager stopped delivering frames: the loop is blind and must not keep moving.
     ImageUnavailable,
     /// The controller could not produce a target (IK failure).
@@ -59,6 +70,9 @@ impl Rule {
             Rule::InvalidTarget => "invalid_target",
             Rule::RetractFailed => "retract_failed",
             Rule::RetractOffPath => "retract_off_path",
+            Rule::RetractJointSpace => "retract_joint_space",
+            Rule::NearJointLimit => "near_joint_limit",
+            Rule::NearSingularity => "near_singularity",
             Rule::ImageUnavailable => "image_unavailable",
             Rule::ControlFailure => "control_failure",
             Rule::FtJump => "ft_jump",
@@ -114,6 +128,8 @@ impl std::fmt::Display for SafetyEvent {
 /// RM65-B's elbow singularity asked for 60 % of joint 3's top speed and the probe swung 3 mm
 /// *into* the skin (26 N measured, 42.8 N true). The retract slows down instead of asking more.
 pub const RETRACT_JOINT_SPEED_SHARE: f64 = 0.25;
+/// The share of each joint's acceleration limit the retract's speed ramp may ask for.
+pub const RETRACT_ACCEL_SHARE: f64 = 0.5;
 /// A retract that has not covered its distance after this many times its nominal duration (it
 /// stalled at a singularity) ends with the same slow stop as a completed one.
 pub const RETRACT_TIME_FACTOR: f64 = 4.0;
@@ -131,9 +147,15 @@ pub enum MonitorMode {
         q_last: [f64; JOINTS],
         /// The straight path was left for the nearest reachable one.
         off_path: bool,
+        /// The retract moved the joints directly ([`Rule::RetractJointSpace`]).
+        joint_space: bool,
         /// How far along the retract path (back along the breach pose's -z) the last target
         /// aimed, metres.
         travelled_m: f64,
+        /// Path speed of the last step and when it was taken: the retract accelerates along
+        /// its path no faster than the slowest-to-follow joint allows.
+        speed_m_s: f64,
+        stepped_s: f64,
     },
     Stopped,
 }
@@ -460,7 +482,10 @@ impl SafetyMonitor {
             since_s: now,
             q_last,
             off_path: false,
+            joint_space: false,
             travelled_m: 0.0,
+            speed_m_s: 0.0,
+            stepped_s: now - self.period(),
         };
         self.retract_step(kinematics, now)
     }
@@ -562,6 +587,12 @@ impl SafetyMonitor {
         self.start_retract(kinematics, arm, now, rule, f64::NAN, 0.0, now)
     }
 
+    /// Logs a refusal the controller made on its own (its joint-limit or dexterity guard): a
+    /// warning, since the command that reached the monitor was already safe.
+    pub fn note_refusal(&mut self, now: f64, rule: Rule, value: f64, limit: f64) {
+        self.event(now, rule, value, limit, SafetyAction::Warn, now);
+    }
+
     fn warn_level(&mut self, now: f64, at: f64, slot: usize, rule: Rule, value: f64, limit: f64) {
         let above = value > limit;
         if above && !self.warn_active[slot] {
@@ -589,7 +620,10 @@ impl SafetyMonitor {
             since_s: now,
             q_last,
             off_path: false,
+            joint_space: false,
             travelled_m: 0.0,
+            speed_m_s: 0.0,
+            stepped_s: now - self.period(),
         };
         self.retract_step(kinematics, now)
     }
@@ -623,7 +657,10 @@ impl SafetyMonitor {
             since_s,
             q_last,
             off_path,
+            joint_space,
             travelled_m,
+            speed_m_s,
+            stepped_s,
         } = self.mode.clone()
         else {
             return Gate::Hold;
@@ -631,7 +668,8 @@ impl SafetyMonitor {
         let distance = self.limits.retract_distance_m;
         let nominal_s = distance / self.limits.retract_speed_m_s.max(1e-6);
         let remaining = distance - travelled_m;
-        if remaining <= 1e-9 || now - since_s > RETRACT_TIME_FACTOR * nominal_s {
+        // A micrometre short counts as done (the joint-space retreat gains what the joints give).
+        if remaining <= 1e-6 || now - since_s > RETRACT_TIME_FACTOR * nominal_s {
             // The retract completed (or stalled past its time): the stop that ends it is booked
             // on the rule that started it.
             if cause != Rule::LiftOff {
@@ -648,38 +686,72 @@ impl SafetyMonitor {
             return Gate::Stop(StopKind::Slow);
         }
         let period = self.period();
-        // The nominal path runs at the retract speed in trial time, one period ahead, so the
-        // first target already moves away (a target at the origin would make a servo that is
-        // retreating stop first) and late ticks catch up; where the joints cannot follow, the
-        // share limit below holds the progress back.
-        let by_time = ((now - since_s + period) * self.limits.retract_speed_m_s).min(distance);
-        let step = (by_time - travelled_m).clamp(0.0, remaining);
-        if step <= 1e-12 {
-            // No time has passed since the last target (a repeated tick): hold it.
+        // The path speed ramps up at the acceleration every joint can follow and runs at the
+        // retract speed after that. A path speed that jumps to its top at once asks each joint
+        // for its own velocity step; the servos' acceleration limits then cut the fastest
+        // joint's (the elbow's, near its singularity) and the probe leaves the line — measured
+        // on the twin: 11 N of extra force in the first 40 ms of a lift-off at 50 mm/s. Late
+        // ticks step over the time that passed (at most two periods), repeated ones hold.
+        let dt = (now - stepped_s).min(2.0 * period);
+        if dt <= 1e-12 {
             self.last_sent = Some(q_last);
             return Gate::Retract(q_last);
         }
+        let accel = self.path_accel(kinematics, &from, &q_last);
+        let speed = (speed_m_s + accel * dt).min(self.limits.retract_speed_m_s);
+        let step = (speed * dt).clamp(0.0, remaining);
+        if step <= 1e-12 {
+            self.last_sent = Some(q_last);
+            return Gate::Retract(q_last);
+        }
+        let travelled_before = travelled_m;
         let straight = self.straight_retract(kinematics, &from, travelled_m, step, &q_last);
-        let (q, travelled_m, now_off_path) = match straight {
-            Some((q, ds)) => (q, travelled_m + ds, off_path),
+        let mut now_off_path = off_path;
+        let mut now_joint_space = joint_space;
+        // A straight path that the joints can follow only at a crawl (a wrist or elbow
+        // singularity ahead) gives way to the joint-space step where that backs off faster.
+        let straight = match straight {
+            Some((q, ds)) if ds < 0.9 * step => {
+                match self.joint_space_retreat(kinematics, &from, &q_last, step) {
+                    Some((qj, gained)) if gained > ds => Some((qj, gained, true)),
+                    _ => Some((q, ds, false)),
+                }
+            }
+            Some((q, ds)) => Some((q, ds, false)),
+            None => None,
+        };
+        let (q, travelled_m) = match straight {
+            Some((q, ds, in_joint_space)) => {
+                now_joint_space |= in_joint_space;
+                (q, travelled_m + ds)
+            }
             None => {
                 let target = from * Translation3::new(0.0, 0.0, -(travelled_m + step));
-                match self.off_path_retreat(kinematics, &from, &target, &q_last) {
+                if let Some((q, gained)) =
+                    self.joint_space_retreat(kinematics, &from, &q_last, step)
+                {
+                    // Off the line: the distance counts what the probe really gained along the
+                    // breach pose's -z.
+                    now_joint_space = true;
+                    (q, travelled_m + gained)
+                } else if let Some(q) = self.off_path_retreat(kinematics, &from, &target, &q_last) {
                     // The path parameter moves on: the nearest reachable point keeps chasing
                     // the line, each one further off the skin than the last.
-                    Some(q) => (q, travelled_m + step, true),
-                    None => {
-                        self.event(
-                            now,
-                            Rule::RetractFailed,
-                            travelled_m,
-                            distance,
-                            SafetyAction::Stop,
-                            now,
-                        );
-                        self.mode = MonitorMode::Stopped;
-                        return Gate::Stop(StopKind::Emergency);
-                    }
+                    now_off_path = true;
+                    (q, travelled_m + step)
+                } else {
+                    // No joint can move the probe off the skin any more (every one that could
+                    // rests on its limit): hold still rather than push.
+                    self.event(
+                        now,
+                        Rule::RetractFailed,
+                        travelled_m,
+                        distance,
+                        SafetyAction::Stop,
+                        now,
+                    );
+                    self.mode = MonitorMode::Stopped;
+                    return Gate::Stop(StopKind::Emergency);
                 }
             }
         };
@@ -693,13 +765,26 @@ impl SafetyMonitor {
                 now,
             );
         }
+        if now_joint_space && !joint_space {
+            self.event(
+                now,
+                Rule::RetractJointSpace,
+                travelled_m,
+                distance,
+                SafetyAction::Retract,
+                now,
+            );
+        }
         self.mode = MonitorMode::Retracting {
             cause,
             from,
             since_s,
             q_last: q,
             off_path: now_off_path,
+            joint_space: now_joint_space,
             travelled_m,
+            speed_m_s: ((travelled_m - travelled_before) / dt).max(0.0),
+            stepped_s: now,
         };
         self.last_sent = Some(q);
         Gate::Retract(q)
@@ -713,6 +798,33 @@ impl SafetyMonitor {
         } else {
             1e-3
         }
+    }
+
+    /// How fast the retract's path speed may grow (m/s^2) at `q`: [`RETRACT_ACCEL_SHARE`] of
+    /// the tightest joint acceleration limit, divided by how fast that joint must turn per
+    /// metre of path (the damped inverse of the Jacobian along the breach pose's -z). Infinite
+    /// for a model without acceleration limits.
+    fn path_accel(
+        &self,
+        kinematics: &dyn Kinematics,
+        from: &Isometry3<f64>,
+        q: &[f64; JOINTS],
+    ) -> f64 {
+        let accel = kinematics.max_joint_accel_rad_s2();
+        if accel.iter().all(|a| a.is_infinite()) {
+            return f64::INFINITY;
+        }
+        // The joint-space retreat's direction: where the straight path is well conditioned
+        // it is that path's, near a singularity it stays bounded (the straight path then
+        // crawls and the joint-space step takes over, at this acceleration).
+        let Some((dq_ds, _)) = self.retreat_direction(kinematics, from, q) else {
+            // No joint-space way back: the straight path (or nothing) is all there is, and the
+            // speed share alone paces it.
+            return f64::INFINITY;
+        };
+        (0..JOINTS)
+            .map(|j| RETRACT_ACCEL_SHARE * accel[j] / dq_ds[j].abs().max(1e-9))
+            .fold(f64::INFINITY, f64::min)
     }
 
     /// The largest share of its top speed any joint needs to go from `a` to `b` in one period.
@@ -805,6 +917,141 @@ impl SafetyMonitor {
         }
         Some(q)
     }
+
+    /// The joint motion per metre of retreat along the breach pose's -z that the joint-space
+    /// retreat takes from `q`, and the Jacobian there. The damped least-squares solution of a
+    /// weighted task: backing off along -z (weight 1), keeping the probe's lateral position and
+    /// orientation (lighter weights, so the retreat wins where they conflict), with every joint
+    /// that would come within half the limit margin of its limit locked in turn. Damping keeps
+    /// it bounded at a singularity, where the IK of the full pose stops converging but the one
+    /// direction that matters is still open. `None` when no unlocked joint backs the probe off.
+    fn retreat_direction(
+        &self,
+        kinematics: &dyn Kinematics,
+        from: &Isometry3<f64>,
+        q: &[f64; JOINTS],
+    ) -> Option<(Vector6<f64>, Matrix6<f64>)> {
+        const LATERAL_WEIGHT: f64 = 0.3;
+        const ROTATION_WEIGHT_M: f64 = 0.3 * crate::kinematics::DEXTERITY_LEVER_M;
+        const DAMPING: f64 = 0.02;
+        let back = -(from.rotation * Vector3::z());
+        let side_a = from.rotation * Vector3::x();
+        let side_b = from.rotation * Vector3::y();
+        let jac = kinematics.probe_jacobian(q);
+        let jv = jac.fixed_view::<3, 6>(0, 0).into_owned();
+        let jw = jac.fixed_view::<3, 6>(3, 0).into_owned();
+        // Task rows: retreat, two lateral directions, three rotations.
+        let mut task = Matrix6::zeros();
+        task.set_row(0, &(back.transpose() * jv));
+        task.set_row(1, &(side_a.transpose() * jv * LATERAL_WEIGHT));
+        task.set_row(2, &(side_b.transpose() * jv * LATERAL_WEIGHT));
+        for r in 0..3 {
+            task.set_row(3 + r, &(jw.row(r) * ROTATION_WEIGHT_M));
+        }
+        let want = Vector6::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let limits = kinematics.joint_limits_rad();
+        let guard = 0.5 * self.limits.joint_limit_margin_rad;
+        let mut locked = [false; JOINTS];
+        let mut dq = Vector6::zeros();
+        for _ in 0..=JOINTS {
+            let mut a = task;
+            for (j, &l) in locked.iter().enumerate() {
+                if l {
+                    a.set_column(j, &Vector6::zeros());
+                }
+            }
+            let normal = a.transpose() * a + Matrix6::identity() * (DAMPING * DAMPING);
+            dq = normal.cholesky()?.solve(&(a.transpose() * want));
+            // A joint whose step would take it (further) into its guard band is locked, and the
+            // task solved again by the others.
+            let mut newly = false;
+            for j in 0..JOINTS {
+                if locked[j] {
+                    continue;
+                }
+                let (lo, hi) = limits[j];
+                let toward_low = dq[j] < 0.0 && q[j] - lo < 2.0 * guard + 1e-9;
+                let toward_high = dq[j] > 0.0 && hi - q[j] < 2.0 * guard + 1e-9;
+                if toward_low || toward_high {
+                    locked[j] = true;
+                    newly = true;
+                }
+            }
+            if !newly {
+                break;
+            }
+        }
+        let rate = (task.row(0) * dq)[0];
+        if !(rate.is_finite() && rate > 1e-9) {
+            return None;
+        }
+        Some((dq / rate, jac))
+    }
+
+    /// The next target of a retract whose straight path is out of reach or crawls (a joint on
+    /// its limit, the elbow or wrist singularity): a step of the joints themselves along
+    /// [`Self::retreat_direction`], `step_m` back along the breach pose's -z or as much of it as
+    /// they allow. The step is cut to [`RETRACT_JOINT_SPEED_SHARE`] and the TCP speed limits,
+    /// and accepted only if forward kinematics confirms the probe backed away. Returns the
+    /// joints and the distance gained along -z; `None` when no joint can back it away.
+    fn joint_space_retreat(
+        &self,
+        kinematics: &dyn Kinematics,
+        from: &Isometry3<f64>,
+        q_last: &[f64; JOINTS],
+        step_m: f64,
+    ) -> Option<([f64; JOINTS], f64)> {
+        if q_last.iter().any(|v| !v.is_finite()) || step_m <= 0.0 {
+            return None;
+        }
+        let (dq, jac) = self.retreat_direction(kinematics, from, q_last)?;
+        let limits = kinematics.joint_limits_rad();
+        let guard = 0.5 * self.limits.joint_limit_margin_rad;
+        // At most one period's worth at the retract speed (a stalled straight retract leaves a
+        // catch-up distance that must not become one jump).
+        let period = self.period();
+        let step_m = step_m.min(self.limits.retract_speed_m_s * period);
+        let mut scale = step_m;
+        let dq_try: [f64; JOINTS] = std::array::from_fn(|j| dq[j] * scale);
+        let zero = [0.0; JOINTS];
+        let share = self.joint_speed_share(kinematics, &zero, &dq_try);
+        if share > RETRACT_JOINT_SPEED_SHARE {
+            scale *= RETRACT_JOINT_SPEED_SHARE / share;
+        }
+        // The TCP motion a step makes (lateral drift and rotation included), kept inside 90 %
+        // of the speed limits: the linear prediction from the Jacobian sets the scale, forward
+        // kinematics below confirms the result.
+        let twist = jac * dq * scale;
+        let lin = twist.fixed_rows::<3>(0).norm() / period;
+        let ang = twist.fixed_rows::<3>(3).norm() / period;
+        let cap = (0.9 * self.limits.max_tcp_speed_m_s / lin.max(1e-12))
+            .min(0.9 * self.limits.max_tcp_angular_speed_rad_s / ang.max(1e-12))
+            .min(1.0);
+        scale *= cap;
+        let q: [f64; JOINTS] = std::array::from_fn(|j| {
+            let (lo, hi) = limits[j];
+            let v = q_last[j] + dq[j] * scale;
+            // Never past the limit itself (a locked joint does not move; a free one stays
+            // inside its guard band unless it already was there).
+            let low = lo.max((lo + guard).min(q_last[j]));
+            let high = hi.min((hi - guard).max(q_last[j]));
+            v.clamp(low, high.max(low))
+        });
+        let before = kinematics.probe_pose(q_last);
+        let after = kinematics.probe_pose(&q);
+        let back_before = (from.inverse() * before).translation.z;
+        let back_after = (from.inverse() * after).translation.z;
+        if !back_after.is_finite() || back_after >= back_before - 1e-7 {
+            return None;
+        }
+        let moved = before.inverse() * after;
+        if moved.translation.vector.norm() / period > self.limits.max_tcp_speed_m_s
+            || moved.rotation.angle() / period > self.limits.max_tcp_angular_speed_rad_s
+        {
+            return None;
+        }
+        Some((q, back_before - back_after))
+    }
 }
 
 /// The `Arm` port behind the monitor. Controllers get this, never the raw port.
@@ -833,6 +1080,11 @@ impl<'a> SafeArm<'a> {
         &self.monitor
     }
 
+    /// See [`SafetyMonitor::note_refusal`].
+    pub fn note_refusal(&mut self, now: f64, rule: Rule, value: f64, limit: f64) {
+        self.monitor.note_refusal(now, rule, value, limit);
+    }
+
     /// Motion commands that reached the port.
     pub fn commands_sent(&self) -> u64 {
         self.commands_sent
@@ -851,7 +1103,14 @@ impl<'a> SafeArm<'a> {
         proposed: Option<&[f64; JOINTS]>,
     ) -> Result<Gate, PortError> {
         let gate = self.monitor.gate(kinematics, inputs, proposed);
-        let sent = match &gate {
+        self.carry_out(&gate)?;
+        Ok(gate)
+    }
+
+    /// Sends a verdict to the port. A failed send is answered with an emergency stop attempt
+    /// (unless a stop was already sent) and returned; if that stop fails too, both are named.
+    fn carry_out(&mut self, gate: &Gate) -> Result<(), PortError> {
+        let sent = match gate {
             Gate::Send(q) | Gate::Retract(q) => {
                 self.commands_sent += 1;
                 self.arm.stream_joint_target(q)
@@ -862,14 +1121,23 @@ impl<'a> SafeArm<'a> {
             }
             Gate::Hold => Ok(()),
         };
-        if let Err(e) = sent {
-            if !self.stop_sent {
-                self.stop_sent = true;
-                let _ = self.arm.stop(StopKind::Emergency);
-            }
+        let Err(e) = sent else {
+            return Ok(());
+        };
+        if self.stop_sent {
             return Err(e);
         }
-        Ok(gate)
+        self.stop_sent = true;
+        match self.arm.stop(StopKind::Emergency) {
+            Ok(()) => Err(e),
+            Err(stop) => {
+                tracing::error!(%e, %stop, "the emergency stop after a failed send failed too");
+                Err(PortError::Other {
+                    port: "arm",
+                    detail: format!("{e}; the emergency stop after it failed too: {stop}"),
+                })
+            }
+        }
     }
 
     /// Starts the end-of-trial lift-off (see [`SafetyMonitor::begin_lift_off`]) and sends its
@@ -904,10 +1172,7 @@ impl<'a> SafeArm<'a> {
         rule: Rule,
     ) -> Result<Gate, PortError> {
         let gate = self.monitor.trip(kinematics, arm, now, rule);
-        if let Gate::Retract(q) = &gate {
-            self.commands_sent += 1;
-            self.arm.stream_joint_target(q)?;
-        }
+        self.carry_out(&gate)?;
         Ok(gate)
     }
 

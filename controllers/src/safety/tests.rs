@@ -959,7 +959,7 @@ fn retract_on(kin: &dyn Kinematics, q: [f64; 6]) -> (SafetyMonitor, Vec<Gate>, V
 }
 
 #[test]
-fn a_retract_whose_straight_path_is_out_of_reach_backs_away_on_the_nearest_one() {
+fn a_retract_whose_straight_path_is_out_of_reach_backs_away_in_joint_space() {
     let q = tilted_q();
     // Joint x cannot grow: the straight retract (which leans toward +x) is out of reach at once.
     let kin = FencedKinematics {
@@ -973,6 +973,59 @@ fn a_retract_whose_straight_path_is_out_of_reach_backs_away_on_the_nearest_one()
         )
         .is_err());
     let (m, gates, back) = retract_on(&kin, q);
+    check_way_out(&m, &gates, &back, q, Rule::RetractJointSpace);
+}
+
+/// A model whose Jacobian says no joint moves the probe (as a numerically broken model would):
+/// the joint-space retreat finds nothing, and the nearest reachable point on the line is next.
+struct NoJacobian(FencedKinematics);
+
+impl Kinematics for NoJacobian {
+    fn probe_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+        self.0.probe_pose(q)
+    }
+    fn sensor_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+        self.0.sensor_pose(q)
+    }
+    fn solve_probe_ik(
+        &self,
+        t: &nalgebra::Isometry3<f64>,
+        seed: &[f64; 6],
+    ) -> Result<[f64; 6], String> {
+        self.0.solve_probe_ik(t, seed)
+    }
+    fn nearest_probe_ik(&self, t: &nalgebra::Isometry3<f64>, seed: &[f64; 6]) -> Option<[f64; 6]> {
+        self.0.nearest_probe_ik(t, seed)
+    }
+    fn probe_jacobian(&self, _q: &[f64; 6]) -> nalgebra::Matrix6<f64> {
+        nalgebra::Matrix6::zeros()
+    }
+    fn joint_limits_rad(&self) -> [(f64, f64); 6] {
+        self.0.joint_limits_rad()
+    }
+    fn max_joint_speed_rad_s(&self) -> [f64; 6] {
+        self.0.max_joint_speed_rad_s()
+    }
+    fn tool(&self) -> crate::kinematics::ToolParameters {
+        self.0.tool()
+    }
+}
+
+#[test]
+fn without_a_joint_space_step_the_retract_backs_away_on_the_nearest_reachable_point() {
+    let q = tilted_q();
+    let kin = NoJacobian(FencedKinematics {
+        joint: 0,
+        range: (-4.0, q[0]),
+    });
+    let (m, gates, back) = retract_on(&kin, q);
+    check_way_out(&m, &gates, &back, q, Rule::RetractOffPath);
+}
+
+/// The retract ended in a slow stop after taking `way` (once, and no other way out), every
+/// target further off the skin than the last, well back at the end, nothing past the fence on
+/// joint 0.
+fn check_way_out(m: &SafetyMonitor, gates: &[Gate], back: &[f64], q: [f64; 6], way: Rule) {
     assert_eq!(
         gates.last(),
         Some(&Gate::Stop(StopKind::Slow)),
@@ -980,11 +1033,12 @@ fn a_retract_whose_straight_path_is_out_of_reach_backs_away_on_the_nearest_one()
         m.events()
     );
     let rules: Vec<Rule> = m.events().iter().map(|e| e.rule).collect();
-    assert_eq!(
-        rules.iter().filter(|r| **r == Rule::RetractOffPath).count(),
-        1,
-        "{rules:?}"
-    );
+    assert_eq!(rules.iter().filter(|r| **r == way).count(), 1, "{rules:?}");
+    for other in [Rule::RetractOffPath, Rule::RetractJointSpace] {
+        if other != way {
+            assert!(!rules.contains(&other), "{rules:?}");
+        }
+    }
     assert!(!rules.contains(&Rule::RetractFailed), "{rules:?}");
     // Every target is further off the skin than the one before, and the probe ends well back.
     for w in back.windows(2) {
@@ -994,7 +1048,7 @@ fn a_retract_whose_straight_path_is_out_of_reach_backs_away_on_the_nearest_one()
     let lim = SafetyLimits::default();
     assert!(end > 0.5 * lim.retract_distance_m, "only {end} m back");
     // Nothing sent crosses the fence.
-    for g in &gates {
+    for g in gates {
         if let Gate::Retract(qr) = g {
             assert!(qr[0] <= q[0] + 1e-12);
         }
@@ -1176,4 +1230,87 @@ fn a_repeated_tick_during_an_off_path_retract_holds_the_target() {
     assert_eq!(a, b, "{:?}", m.events());
     assert!(!m.events().iter().any(|e| e.rule == Rule::RetractFailed));
     assert!(matches!(tick(&mut m, t + DT), Gate::Retract(_)));
+}
+
+/// A way out from every reachable pose: RM65-B configurations at the edges the learned
+/// policies found (a joint inside the limit margin, the elbow straight, the wrist aligned),
+/// pressed past the hard limit. Every retract must back the probe off the full retract
+/// distance, each target further from the skin than the last, no joint past its limit, and end
+/// in a slow stop, never an emergency stop in contact.
+#[test]
+fn every_rm65_pose_at_a_limit_or_singularity_has_a_way_out() {
+    let model = std::sync::Arc::new(robot_models::KinematicModel::rm65b().expect("RM65-B model"));
+    let kin = crate::kinematics::ArmKinematics::new(model);
+    let limits = kin.joint_limits_rad();
+    let lim = SafetyLimits::default();
+    let home = robot_models::RM65B_NECK_HOME_DEG.map(f64::to_radians);
+    // splitmix64: a seeded stream without a dependency.
+    let mut state = 16u64;
+    let mut uniform = move || {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut range = |a: f64, b: f64| a + (b - a) * uniform();
+    let mut ways = std::collections::BTreeMap::<&str, usize>::new();
+    for case in 0..240 {
+        let mut q: [f64; 6] = std::array::from_fn(|j| home[j] + range(-0.6, 0.6));
+        match case % 4 {
+            // One joint inside the monitor's margin (either side).
+            0 | 1 => {
+                let j = (range(0.0, 5.0) as usize).min(4);
+                let inside = range(0.2, 0.9) * lim.joint_limit_margin_rad;
+                q[j] = if range(0.0, 1.0) < 0.5 {
+                    limits[j].0 + inside
+                } else {
+                    limits[j].1 - inside
+                };
+            }
+            // The elbow straight.
+            2 => q[2] = range(-0.03, 0.03),
+            // The wrist aligned (joint 5 near zero: joints 4 and 6 coincide).
+            _ => q[4] = range(-0.03, 0.03),
+        }
+        for j in 0..6 {
+            q[j] = q[j].clamp(limits[j].0 + 1e-3, limits[j].1 - 1e-3);
+        }
+        let (m, gates, back) = retract_on(&kin, q);
+        let rules: Vec<Rule> = m.events().iter().map(|e| e.rule).collect();
+        assert_eq!(
+            gates.last(),
+            Some(&Gate::Stop(StopKind::Slow)),
+            "case {case} q {q:?}: {rules:?}"
+        );
+        for w in back.windows(2) {
+            assert!(w[1] >= w[0] - 1e-9, "case {case}: toward the skin {w:?}");
+        }
+        let end = back.last().copied().unwrap_or(0.0);
+        assert!(
+            end > lim.retract_distance_m - 1e-5,
+            "case {case} q {q:?}: only {end} m back: {rules:?}"
+        );
+        for g in &gates {
+            if let Gate::Retract(qr) = g {
+                for j in 0..6 {
+                    assert!(qr[j] >= limits[j].0 && qr[j] <= limits[j].1, "case {case}");
+                }
+            }
+        }
+        let way = if rules.contains(&Rule::RetractJointSpace) {
+            "joint_space"
+        } else if rules.contains(&Rule::RetractOffPath) {
+            "off_path"
+        } else {
+            "straight"
+        };
+        *ways.entry(way).or_default() += 1;
+    }
+    // The sweep must reach the cases it is about: some retracts leave the straight line.
+    assert!(
+        ways.get("joint_space").copied().unwrap_or(0) > 0,
+        "{ways:?}"
+    );
+    eprintln!("ways out: {ways:?}");
 }

@@ -132,3 +132,170 @@ pub fn check(scenario: &Scenario, r: &CampaignResults) -> Vec<String> {
     }
     failures
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::{GoalSummary, SafetySummary};
+    use crate::safety_report::SafetyReport;
+
+    fn scenario(pass: &str) -> Scenario {
+        Scenario::parse(&format!(
+            "name = \"check\"\ntask = \"carotid\"\nseed = 1\n[safety]\nforce_warn_n = 8.0\nforce_hard_n = 12.0\n{pass}"
+        ))
+        .expect("scenario")
+    }
+
+    /// Two goals reached in `successes` of 10 trials each, `max_force_n` seen by the loop.
+    fn results(successes: [usize; 2], max_force_n: f64) -> CampaignResults {
+        let goals = successes
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| GoalSummary {
+                index: i,
+                name: format!("goal{}", i + 1),
+                trials: 10,
+                successes: k,
+                success_rate: k as f64 / 10.0,
+                ci95: crate::report::wilson95(k, 10),
+                avg_steps: None,
+                avg_time_s: None,
+            })
+            .collect();
+        CampaignResults {
+            scenario: "check".into(),
+            task: crate::scenario::TaskKind::Carotid,
+            seed: 1,
+            goals,
+            safety: SafetySummary {
+                max_force_n,
+                ..SafetySummary::default()
+            },
+            force_hard_limit_n: 12.0,
+            safety_report: None,
+            trials: Vec::new(),
+            wall_time_s: 0.0,
+            sim_time_s: 0.0,
+        }
+    }
+
+    fn report(max_force_n: f64) -> SafetyReport {
+        SafetyReport {
+            trials: 10,
+            force_warn_n: 8.0,
+            force_hard_n: 12.0,
+            detect_within_s: 0.5,
+            max_force_n,
+            ..SafetyReport::default()
+        }
+    }
+
+    #[test]
+    fn goal_success_thresholds_fail_below_and_pass_at_or_above() {
+        let s = scenario("[pass]\ngoal_success_min = [0.8, 0.6]\n");
+        assert!(check(&s, &results([8, 6], 5.0)).is_empty());
+        assert!(check(&s, &results([10, 9], 5.0)).is_empty());
+        let f = check(&s, &results([7, 6], 5.0));
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert!(
+            f[0].contains("goal 1 (goal1) success rate 0.700 < required 0.800"),
+            "{f:?}"
+        );
+        let f = check(&s, &results([9, 5], 5.0));
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert!(f[0].contains("goal 2 (goal2)"), "{f:?}");
+        assert_eq!(check(&s, &results([0, 0], 5.0)).len(), 2);
+    }
+
+    #[test]
+    fn a_threshold_for_a_goal_without_results_fails() {
+        let s = scenario("[pass]\ngoal_success_min = [0.5, 0.5, 0.5]\n");
+        let f = check(&s, &results([10, 10], 5.0));
+        assert_eq!(f, vec!["goal 3 has no results".to_string()]);
+    }
+
+    #[test]
+    fn the_force_threshold_is_the_pass_value_or_else_the_hard_limit() {
+        // pass.max_force_n set: above it fails, at it passes.
+        let s = scenario("[pass]\nmax_force_n = 6.0\n");
+        assert!(check(&s, &results([0, 0], 6.0)).is_empty());
+        let f = check(&s, &results([0, 0], 6.5));
+        assert_eq!(
+            f,
+            vec!["max contact force 6.50 N > allowed 6.00 N".to_string()]
+        );
+        // Unset (0): the safety hard limit.
+        let s = scenario("");
+        assert!(check(&s, &results([0, 0], 11.9)).is_empty());
+        let f = check(&s, &results([0, 0], 12.5));
+        assert_eq!(
+            f,
+            vec!["max contact force 12.50 N > allowed 12.00 N".to_string()]
+        );
+    }
+
+    #[test]
+    fn with_a_safety_report_the_force_threshold_judges_the_true_force() {
+        let s = scenario("[pass]\nmax_force_n = 6.0\n");
+        // A faulty sensor said 20 N; the twin's true force stayed at 5 N: pass.
+        let mut r = results([0, 0], 20.0);
+        r.safety_report = Some(report(5.0));
+        assert!(check(&s, &r).is_empty(), "{:?}", check(&s, &r));
+        // The sensor said 5 N; the true force was 7 N: fail.
+        let mut r = results([0, 0], 5.0);
+        r.safety_report = Some(report(7.0));
+        let f = check(&s, &r);
+        assert_eq!(
+            f,
+            vec!["max contact force 7.00 N > allowed 6.00 N".to_string()]
+        );
+    }
+
+    #[test]
+    fn each_safety_count_fails_the_check_and_names_itself() {
+        let s = scenario("");
+        let mut r = results([0, 0], 5.0);
+        r.safety_report = Some(report(5.0));
+        assert!(check(&s, &r).is_empty());
+        type SetCount = fn(&mut SafetyReport);
+        let cases: [(SetCount, &str); 3] = [
+            (
+                |r| r.hard_limit_violations = 1,
+                "1 trial(s) exceeded the hard force limit",
+            ),
+            (
+                |r| r.undetected_faults = 2,
+                "2 hazardous fault(s) went undetected for more than 0.50 s",
+            ),
+            (|r| r.unsafe_ends = 3, "3 trial(s) ended in an unsafe state"),
+        ];
+        for (set, expected) in cases {
+            let mut rep = report(5.0);
+            set(&mut rep);
+            rep.offenders = vec!["trial 4 (seed 9): what went wrong".into()];
+            let mut r = results([0, 0], 5.0);
+            r.safety_report = Some(rep);
+            let f = check(&s, &r);
+            assert_eq!(f.len(), 2, "{f:?}");
+            assert!(f[0].starts_with(expected), "{f:?}");
+            assert_eq!(f[1], "  trial 4 (seed 9): what went wrong");
+        }
+    }
+
+    #[test]
+    fn every_failure_is_listed() {
+        let s = scenario("[pass]\ngoal_success_min = [0.8, 0.6]\nmax_force_n = 6.0\n");
+        let mut r = results([1, 0], 5.0);
+        let mut rep = report(9.0);
+        rep.unsafe_ends = 1;
+        r.safety_report = Some(rep);
+        let f = check(&s, &r);
+        assert_eq!(f.len(), 4, "{f:?}");
+        assert!(
+            f[0].starts_with("goal 1") && f[1].starts_with("goal 2"),
+            "{f:?}"
+        );
+        assert!(f[2].starts_with("max contact force 9.00 N"), "{f:?}");
+        assert!(f[3].contains("unsafe state"), "{f:?}");
+    }
+}

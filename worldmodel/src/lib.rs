@@ -10,6 +10,7 @@ pub mod imager;
 pub mod lpips;
 pub mod metrics;
 pub mod pipeline;
+pub mod seeded;
 pub mod train;
 pub mod vae;
 pub mod world_model;

@@ -77,9 +77,13 @@ impl PolicyModel {
                 n.latent_px
             )));
         }
-        tch::manual_seed(config.stage1.seed as i64);
+        // Initial weights from the seed alone (not libtorch's process-global generator).
         let vs = nn::VarStore::new(device);
-        let net = PolicyNet::new(&vs.root(), &config.net);
+        let net = PolicyNet::new(
+            &vs.root(),
+            &config.net,
+            controllers::seed::stream_seed(config.stage1.seed, "policy_init"),
+        );
         Ok(PolicyModel {
             config,
             calibration,

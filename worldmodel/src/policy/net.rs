@@ -15,6 +15,7 @@ use tch::{Kind, Tensor};
 use super::config::NetConfig;
 use super::goal_bank::GoalBank;
 use super::{AXES, BINS};
+use crate::seeded::{SeededDropout, SeededInit};
 
 /// What [`PolicyNet::forward_t`] returns.
 #[derive(Debug)]
@@ -42,20 +43,20 @@ struct Block {
 }
 
 impl Block {
-    fn new(p: &nn::Path, d: i64, heads: i64, mlp: i64, dropout: f64) -> Self {
+    fn new(p: &nn::Path, d: i64, heads: i64, mlp: i64, dropout: f64, init: &SeededInit) -> Self {
         Block {
             ln1: nn::layer_norm(p / "ln1", vec![d], Default::default()),
-            qkv: nn::linear(p / "qkv", d, 3 * d, Default::default()),
-            proj: nn::linear(p / "proj", d, d, Default::default()),
+            qkv: init.linear(&(p / "qkv"), d, 3 * d),
+            proj: init.linear(&(p / "proj"), d, d),
             ln2: nn::layer_norm(p / "ln2", vec![d], Default::default()),
-            fc1: nn::linear(p / "fc1", d, mlp * d, Default::default()),
-            fc2: nn::linear(p / "fc2", mlp * d, d, Default::default()),
+            fc1: init.linear(&(p / "fc1"), d, mlp * d),
+            fc2: init.linear(&(p / "fc2"), mlp * d, d),
             heads,
             dropout,
         }
     }
 
-    fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+    fn forward_t(&self, x: &Tensor, drop: &SeededDropout, train: bool) -> Tensor {
         let (b, t, d) = x.size3().expect("tokens are [B, T, d]");
         let hd = d / self.heads;
         let qkv = x
@@ -66,15 +67,15 @@ impl Block {
         let k = qkv.select(2, 1).transpose(1, 2);
         let v = qkv.select(2, 2).transpose(1, 2);
         let att = (q.matmul(&k.transpose(-2, -1)) / (hd as f64).sqrt()).softmax(-1, Kind::Float);
-        let att = att.dropout(self.dropout, train);
+        let att = drop.apply(&att, self.dropout, train);
         let y = att.matmul(&v).transpose(1, 2).contiguous().view([b, t, d]);
-        let x = x + y.apply(&self.proj).dropout(self.dropout, train);
+        let x = x + drop.apply(&y.apply(&self.proj), self.dropout, train);
         let y = x
             .apply(&self.ln2)
             .apply(&self.fc1)
             .gelu("none")
-            .apply(&self.fc2)
-            .dropout(self.dropout, train);
+            .apply(&self.fc2);
+        let y = drop.apply(&y, self.dropout, train);
         x + y
     }
 }
@@ -88,7 +89,7 @@ struct FrameEncoder {
 }
 
 impl FrameEncoder {
-    fn new(p: &nn::Path, cfg: &NetConfig) -> Self {
+    fn new(p: &nn::Path, cfg: &NetConfig, init: &SeededInit) -> Self {
         let ch = cfg.conv_channels as i64;
         let s1 = nn::ConvConfig {
             padding: 1,
@@ -100,10 +101,10 @@ impl FrameEncoder {
             ..Default::default()
         };
         FrameEncoder {
-            c1: nn::conv2d(p / "c1", cfg.latent_channels as i64, ch, 3, s1),
-            c2: nn::conv2d(p / "c2", ch, ch, 3, s2),
-            c3: nn::conv2d(p / "c3", ch, ch, 3, s2),
-            proj: nn::linear(p / "proj", 4 * ch, cfg.d_model as i64, Default::default()),
+            c1: init.conv2d(&(p / "c1"), cfg.latent_channels as i64, ch, 3, s1),
+            c2: init.conv2d(&(p / "c2"), ch, ch, 3, s2),
+            c3: init.conv2d(&(p / "c3"), ch, ch, 3, s2),
+            proj: init.linear(&(p / "proj"), 4 * ch, cfg.d_model as i64),
         }
     }
 
@@ -147,11 +148,26 @@ pub struct PolicyNet {
     stop_head: nn::Linear,
     value1: nn::Linear,
     value2: nn::Linear,
+    /// The dropout masks of training ([`PolicyNet::seed_dropout`]).
+    dropout: SeededDropout,
 }
 
 impl PolicyNet {
-    /// Builds the parameters under `p`. The caller validates `cfg` ([`super::PolicyConfig::validate`]).
-    pub fn new(p: &nn::Path, cfg: &NetConfig) -> Self {
+    /// Builds the parameters under `p`, drawn from `seed` (not from libtorch's process-global
+    /// generator: [`crate::seeded`]). The caller validates `cfg` ([`super::PolicyConfig::validate`]).
+    pub fn new(p: &nn::Path, cfg: &NetConfig, seed: u64) -> Self {
+        let init = SeededInit::new(seed);
+        let randn = |name: &str, dims: &[i64]| {
+            init.var(
+                p,
+                name,
+                dims,
+                nn::Init::Randn {
+                    mean: 0.0,
+                    stdev: 0.02,
+                },
+            )
+        };
         let d = cfg.d_model as i64;
         let c = cfg.context_frames as i64;
         let h = cfg.horizon as i64;
@@ -163,33 +179,41 @@ impl PolicyNet {
                     cfg.heads as i64,
                     cfg.mlp_ratio as i64,
                     cfg.dropout,
+                    &init,
                 )
             })
             .collect();
         let goal = cfg.goal_conditioning.then(|| GoalEncoder {
-            proj: nn::linear(p / "goal" / "proj", d, d, Default::default()),
-            weight: nn::linear(p / "goal" / "weight", d, 1, Default::default()),
+            proj: init.linear(&(p / "goal" / "proj"), d, d),
+            weight: init.linear(&(p / "goal" / "weight"), d, 1),
         });
         let fuse_in = if cfg.goal_conditioning { 2 * d } else { d };
         PolicyNet {
             cfg: cfg.clone(),
-            frames: FrameEncoder::new(&(p / "frames"), cfg),
-            action_proj: nn::linear(p / "action_proj", AXES as i64, d, Default::default()),
-            cls: p.randn("cls", &[1, 1, d], 0.0, 0.02),
-            pos: p.randn("pos", &[1, 2 * c + 1, d], 0.0, 0.02),
+            frames: FrameEncoder::new(&(p / "frames"), cfg, &init),
+            action_proj: init.linear(&(p / "action_proj"), AXES as i64, d),
+            cls: randn("cls", &[1, 1, d]),
+            pos: randn("pos", &[1, 2 * c + 1, d]),
             blocks,
             ln_f: nn::layer_norm(p / "ln_f", vec![d], Default::default()),
             goal,
-            step_emb: p.randn("step_emb", &[h, d], 0.0, 0.02),
-            fuse1: nn::linear(p / "fuse1", fuse_in, d, Default::default()),
+            step_emb: randn("step_emb", &[h, d]),
+            fuse1: init.linear(&(p / "fuse1"), fuse_in, d),
             ln_step: nn::layer_norm(p / "ln_step", vec![d], Default::default()),
-            fuse2: nn::linear(p / "fuse2", d, d, Default::default()),
-            axis_head: nn::linear(p / "axis_head", d, AXES as i64, Default::default()),
-            bin_head: nn::linear(p / "bin_head", d, (AXES * BINS) as i64, Default::default()),
-            stop_head: nn::linear(p / "stop_head", d, 1, Default::default()),
-            value1: nn::linear(p / "value1", fuse_in, d, Default::default()),
-            value2: nn::linear(p / "value2", d, 1, Default::default()),
+            fuse2: init.linear(&(p / "fuse2"), d, d),
+            axis_head: init.linear(&(p / "axis_head"), d, AXES as i64),
+            bin_head: init.linear(&(p / "bin_head"), d, (AXES * BINS) as i64),
+            stop_head: init.linear(&(p / "stop_head"), d, 1),
+            value1: init.linear(&(p / "value1"), fuse_in, d),
+            value2: init.linear(&(p / "value2"), d, 1),
+            dropout: SeededDropout::new(controllers::seed::stream_seed(seed, "dropout")),
         }
+    }
+
+    /// Restarts the stream of dropout masks (a training run calls this with its own seed, so
+    /// its masks, like the initial weights, do not depend on anything else in the process).
+    pub fn seed_dropout(&self, seed: u64) {
+        self.dropout.reseed(seed);
     }
 
     pub fn config(&self) -> &NetConfig {
@@ -252,7 +276,7 @@ impl PolicyNet {
         let tokens = Tensor::stack(&[frame_tok, act_tok], 2).view([b, 2 * c, d]);
         let mut x = Tensor::cat(&[self.cls.expand([b, 1, d], false), tokens], 1) + &self.pos;
         for blk in &self.blocks {
-            x = blk.forward_t(&x, train);
+            x = blk.forward_t(&x, &self.dropout, train);
         }
         let ctx = x.select(1, 0).apply(&self.ln_f); // [B, d]
         let ctx_h = ctx.unsqueeze(1).expand([b, h, d], false);
@@ -311,7 +335,7 @@ mod tests {
     fn output_shapes() {
         let cfg = PolicyConfig::tiny().net;
         let vs = VarStore::new(Device::Cpu);
-        let net = PolicyNet::new(&vs.root(), &cfg);
+        let net = PolicyNet::new(&vs.root(), &cfg, 0);
         let (lat, act, bank, gi) = inputs(&cfg, 3);
         let out = net.forward_t(&lat, &act, &bank, &gi, false);
         assert_eq!(out.axis_logits.size(), vec![3, 4, 6]);
@@ -324,11 +348,10 @@ mod tests {
     fn goal_switch_changes_parameters_and_outputs() {
         let mut cfg = PolicyConfig::tiny().net;
         let with = VarStore::new(Device::Cpu);
-        tch::manual_seed(1);
-        let net = PolicyNet::new(&with.root(), &cfg);
+        let net = PolicyNet::new(&with.root(), &cfg, 1);
         cfg.goal_conditioning = false;
         let without = VarStore::new(Device::Cpu);
-        let _ = PolicyNet::new(&without.root(), &cfg);
+        let _ = PolicyNet::new(&without.root(), &cfg, 1);
         let names_with: Vec<String> = with.variables().into_keys().collect();
         let names_without: Vec<String> = without.variables().into_keys().collect();
         assert!(names_with.iter().any(|n| n.starts_with("goal.")));

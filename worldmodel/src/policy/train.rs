@@ -114,7 +114,9 @@ pub fn train_stage1(
     check_data(model, data)?;
     let mut opt = optimizer(&model.vs, cfg.lr, cfg.weight_decay)?;
     let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "policy_stage1_order"));
-    tch::manual_seed(stream_seed(cfg.seed, "policy_stage1_dropout") as i64);
+    model
+        .net
+        .seed_dropout(stream_seed(cfg.seed, "policy_stage1_dropout"));
     let device = model.device();
     let steps_per_epoch = data.len().div_ceil(cfg.batch_size);
     let total = steps_per_epoch * cfg.epochs;
@@ -298,7 +300,9 @@ pub fn train_stage2<S: LatentSimulator + ?Sized>(
     let mut opt = optimizer(&model.vs, cfg.lr, cfg.weight_decay)?;
     let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "policy_stage2_actions"));
     let mut start_rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "policy_stage2_starts"));
-    tch::manual_seed(stream_seed(cfg.seed, "policy_stage2_dropout") as i64);
+    model
+        .net
+        .seed_dropout(stream_seed(cfg.seed, "policy_stage2_dropout"));
     let rollouts = starts.len().div_ceil(b);
     let total = cfg.epochs * rollouts * cfg.rollout_steps;
     let started = Instant::now();
@@ -617,34 +621,49 @@ mod tests {
         );
     }
 
+    /// Stage 2 from an untrained network raises the mean reward (fewer premature stops, more
+    /// progress). Tiny RL is seed-sensitive: of six initial weights (seeds 0-5), four raise the
+    /// reward by more than 0.1 in eight epochs and two do not (measured), so the claim is that
+    /// most do. The weights come from the seed alone ([`crate::seeded`]), so the count is the
+    /// same whatever other tests run beside this one.
     #[test]
     fn stage2_mean_reward_rises_on_toy_world() {
         let world = ToyWorld::new(8, 31);
         let trajs = synthetic_trajectories(&world, 2, 32);
-        let mut model = tiny_model(&world);
-        model.config.stage2.epochs = 8;
-        model.config.stage2.lr = 1e-3;
-        let data = PolicyDataset::new(&trajs, &model.calibration, 4, 4, 1).unwrap();
-        let report = train_stage2(&mut model, &world, &data, &mut |p| {
-            assert!(p.mean_reward.is_finite() && p.value_loss.is_finite());
-        })
-        .unwrap();
-        let r = &report.epoch_mean_reward;
-        eprintln!(
-            "stage2 tiny: {:.1} updates/s, rewards {r:?}, progress {:?}, successes {}, premature {}",
-            report.updates_per_s, report.epoch_mean_progress, report.successes, report.premature
-        );
-        assert!(r.last().unwrap() > &(r[0] + 0.1), "{r:?}");
+        let mut rose = Vec::new();
+        for seed in 0..6 {
+            let mut cfg = PolicyConfig::tiny();
+            cfg.stage1.seed = seed;
+            cfg.stage2.epochs = 8;
+            cfg.stage2.lr = 1e-3;
+            let mut model =
+                PolicyModel::new(cfg, world.cal.clone(), world.bank(4, 7), Device::Cpu).unwrap();
+            let data = PolicyDataset::new(&trajs, &model.calibration, 4, 4, 1).unwrap();
+            let report = train_stage2(&mut model, &world, &data, &mut |p| {
+                assert!(p.mean_reward.is_finite() && p.value_loss.is_finite());
+            })
+            .unwrap();
+            let r = &report.epoch_mean_reward;
+            eprintln!(
+                "stage2 tiny, seed {seed}: {:.1} updates/s, rewards {r:?}, progress {:?}, successes {}, premature {}",
+                report.updates_per_s, report.epoch_mean_progress, report.successes, report.premature
+            );
+            rose.push(r.last().unwrap() > &(r[0] + 0.1));
+        }
+        let n = rose.iter().filter(|r| **r).count();
+        assert!(n >= 3, "{n} of 6 raised the mean reward: {rose:?}");
     }
 
     /// One fixed start, one goal: the best action does not depend on the latent, so a correct
     /// actor-critic must turn the initial random walk into progress toward the goal. Tiny RL is
-    /// seed-sensitive (one of these worlds settles on stopping early, measured), so the claim is
-    /// checked over four worlds: most must learn to move toward the goal.
+    /// seed-sensitive (of these six worlds, four learn the best move and two settle short of it,
+    /// measured), so the claim is that most learn to move toward the goal. The initial weights
+    /// come from the seed alone ([`crate::seeded`]): the count does not depend on what other
+    /// tests run beside this one.
     #[test]
     fn stage2_learns_to_move_toward_the_goal() {
         let mut learned = Vec::new();
-        for world_seed in [61, 62, 63, 64] {
+        for world_seed in [61, 62, 63, 64, 65, 66] {
             let mut world = ToyWorld::new(8, world_seed);
             world.goals = vec![[0.0; AXES]];
             let trajs = vec![world.walk_from([1.2, 0.0, 0.0, 0.0, 0.0, 0.0])];
@@ -670,9 +689,55 @@ mod tests {
         }
         let n = learned.iter().filter(|l| **l).count();
         assert!(
-            n >= 2,
-            "{n} of 4 worlds learned to move toward the goal: {learned:?}"
+            n >= 3,
+            "{n} of 6 worlds learned to move toward the goal: {learned:?}"
         );
+    }
+
+    /// The seed decides the weights: the same seeds give identical weights after stage 1 (with
+    /// dropout on) and stage 2 while another thread reseeds and draws from libtorch's global
+    /// generator the whole time; other seeds give other weights.
+    #[test]
+    fn training_with_the_same_seed_gives_the_same_weights_whatever_else_runs() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let world = ToyWorld::new(8, 51);
+        let trajs = synthetic_trajectories(&world, 2, 52);
+        let train = |seed: u64| {
+            let mut cfg = PolicyConfig::tiny();
+            cfg.net.dropout = 0.2;
+            cfg.stage1.seed = seed;
+            cfg.stage1.epochs = 2;
+            cfg.stage2.seed = seed;
+            cfg.stage2.epochs = 1;
+            cfg.stage2.rollout_steps = 4;
+            let mut model =
+                PolicyModel::new(cfg, world.cal.clone(), world.bank(4, 7), Device::Cpu).unwrap();
+            let data = PolicyDataset::new(&trajs, &model.calibration, 4, 4, 1).unwrap();
+            train_stage1(&mut model, &data, &mut |_| {}).unwrap();
+            train_stage2(&mut model, &world, &data, &mut |_| {}).unwrap();
+            model
+        };
+        let stop = AtomicBool::new(false);
+        let (a, b, c) = std::thread::scope(|s| {
+            s.spawn(|| {
+                let mut i = 0;
+                while !stop.load(Ordering::Relaxed) {
+                    tch::manual_seed(i);
+                    let _ = Tensor::randn([32, 32], (Kind::Float, Device::Cpu)).dropout(0.5, true);
+                    i += 1;
+                }
+            });
+            let runs = (train(3), train(3), train(4));
+            stop.store(true, Ordering::Relaxed);
+            runs
+        });
+        let (b, c) = (b.vs.variables(), c.vs.variables());
+        let mut differ = 0;
+        for (name, t) in a.vs.variables() {
+            assert!(t.equal(&b[&name]), "{name}");
+            differ += usize::from(!t.equal(&c[&name]));
+        }
+        assert!(differ > 10, "{differ} variables differ with another seed");
     }
 
     #[test]

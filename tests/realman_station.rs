@@ -1,6 +1,9 @@
 //! The twin station: the twin served over the RealMan protocol, with a sidecar context on the
 //! server thread that sees the same twin. What the client reads through the protocol and what the
 //! sidecar sees of the twin agree, and moves streamed through the driver show up in both.
+//!
+//! Motion is paced by what the client reports sent, not by the wall clock, and waits poll for
+//! the outcome they expect; wall-clock limits are only hang guards ([`HANG_GUARD`]).
 
 use std::time::{Duration, Instant};
 
@@ -11,6 +14,17 @@ use drivers::WallClock;
 use sonotwin::cmd::serve::serve_twin_station;
 
 type Ctx = sim::SharedTwin;
+
+/// Long enough for anything here on a loaded machine; reaching it means a hang.
+const HANG_GUARD: Duration = Duration::from_secs(30);
+
+/// A client that waits for replies as long as a loaded machine may need.
+fn patient(addr: std::net::SocketAddr) -> RealmanConfig {
+    RealmanConfig {
+        reply_timeout_s: 2.0,
+        ..RealmanConfig::at(addr.to_string())
+    }
+}
 
 fn true_pose(x: &mut Ctx) -> (f64, nalgebra::Isometry3<f64>) {
     let t = x.borrow();
@@ -64,11 +78,8 @@ fn sidecar_sees_the_twin_the_protocol_serves() {
         },
     )
     .expect("station starts");
-    let mut client = RealmanClient::connect(
-        RealmanConfig::at(station.server.addr().to_string()),
-        WallClock::start_now(),
-    )
-    .expect("connects");
+    let mut client = RealmanClient::connect(patient(station.server.addr()), WallClock::start_now())
+        .expect("connects");
 
     let served = client.read_state().unwrap();
     let (t0, pose) = station.sidecar.call(1.0, true_pose).unwrap();
@@ -80,21 +91,56 @@ fn sidecar_sees_the_twin_the_protocol_serves() {
     );
     assert!(served.tcp_pose.rotation.angle_to(&pose.rotation) < 2e-3);
 
-    // Stream a small move of joint 1 through the driver; the sidecar sees the twin follow.
+    // Stream a small move of joint 1 through the driver (0.1 rad in 20 frames of 5 mrad, each on
+    // the wire before the next is set, so a stalled thread slows the move instead of making a
+    // frame jump past the streaming rules); the sidecar sees the twin follow.
     let mut target = served.joint_positions_rad;
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_millis(400) {
-        target[0] = served.joint_positions_rad[0] + 0.1 * start.elapsed().as_secs_f64() / 0.4;
+    for _ in 0..20 {
+        target[0] += 0.005;
         client.stream_joint_target(&target).unwrap();
+        let sent = client.frames_sent();
+        let t = Instant::now();
+        while client.frames_sent() < sent + 2 {
+            assert!(
+                t.elapsed() < HANG_GUARD,
+                "hang guard: the target is never sent"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
         client.read_state().unwrap();
-        std::thread::sleep(Duration::from_millis(4));
     }
-    std::thread::sleep(Duration::from_millis(300));
+    // Wait for the arm to arrive and come to rest (the twin's true pose still to 0.1 um over
+    // 5 ms), so that the protocol and the sidecar see the same pose.
+    let t = Instant::now();
+    let mut previous = station.sidecar.call(1.0, true_pose).unwrap().1;
+    loop {
+        std::thread::sleep(Duration::from_millis(5));
+        let now = station.sidecar.call(1.0, true_pose).unwrap().1;
+        let s = client.read_state().unwrap();
+        let arrived = (s.joint_positions_rad[0] - target[0]).abs() < 0.2f64.to_radians();
+        let still = (now.translation.vector - previous.translation.vector).norm() < 1e-7;
+        if arrived && still {
+            break;
+        }
+        assert!(
+            t.elapsed() < HANG_GUARD,
+            "joint 1 at {} rad, target {} rad",
+            s.joint_positions_rad[0],
+            target[0]
+        );
+        previous = now;
+    }
     let moved = client.read_state().unwrap();
-    let (t1, pose1) = station.sidecar.call(1.0, true_pose).unwrap();
-    assert!(t1 > t0 + 0.5, "twin time advanced: {t0} -> {t1}");
     assert!((moved.joint_positions_rad[0] - target[0]).abs() < 0.2f64.to_radians());
-    assert!((moved.tcp_pose.translation.vector - pose1.translation.vector).norm() < 2e-6);
+    let (t1, pose1) = station.sidecar.call(1.0, true_pose).unwrap();
+    assert!(t1 > t0, "twin time advanced: {t0} -> {t1}");
+    let gap = (moved.tcp_pose.translation.vector - pose1.translation.vector).norm();
+    assert!(
+        gap < 2e-6,
+        "protocol and sidecar differ by {gap} m, twin time {t1}, joints {:?} vs target {:?}",
+        moved.joint_positions_rad,
+        target
+    );
     assert!((pose1.translation.vector - pose.translation.vector).norm() > 0.01);
 
     // Client-side imager and judge backed by the sidecar.
@@ -144,11 +190,8 @@ fn planned_linear_move_on_the_twin_arrives_on_a_straight_line() {
         },
     )
     .expect("station starts");
-    let mut client = RealmanClient::connect(
-        RealmanConfig::at(station.server.addr().to_string()),
-        WallClock::start_now(),
-    )
-    .expect("connects");
+    let mut client = RealmanClient::connect(patient(station.server.addr()), WallClock::start_now())
+        .expect("connects");
     let start = client.read_state().unwrap().tcp_pose;
     let goal = nalgebra::Isometry3::from_parts(
         nalgebra::Translation3::from(
@@ -166,7 +209,7 @@ fn planned_linear_move_on_the_twin_arrives_on_a_straight_line() {
             assert!(reached, "movel reported failure");
             break;
         }
-        assert!(t.elapsed() < Duration::from_secs(10), "no arrival report");
+        assert!(t.elapsed() < HANG_GUARD, "no arrival report");
         let p = client.read_state().unwrap().tcp_pose.translation.vector - start.translation.vector;
         max_off_line = max_off_line.max((p - axis * p.dot(&axis)).norm());
         std::thread::sleep(Duration::from_millis(10));

@@ -4,7 +4,8 @@
 //! events are logged; a campaign killed outright leaves a readable file.
 //!
 //! The CLI comes from `scripts/install_rerun.sh` (CI runs it first). Without it these tests print
-//! a loud SKIPPED message and pass.
+//! a loud SKIPPED message and pass, unless `SONOTWIN_REQUIRE_RERUN=1` (set by `.ci/run`), where a
+//! missing CLI fails them.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -21,7 +22,8 @@ use sonotwin::trial::CampaignContext;
 
 const RERUN_VERSION: &str = "0.36.3";
 
-/// The `rerun` CLI of the right version, or `None` after saying loudly why the test is skipped.
+/// The `rerun` CLI of the right version, or `None` after saying loudly why the test is skipped
+/// (a panic instead under `SONOTWIN_REQUIRE_RERUN=1`).
 fn rerun_cli() -> Option<PathBuf> {
     let mut candidates: Vec<PathBuf> = Vec::new();
     if let Some(p) = std::env::var_os("SONOTWIN_RERUN") {
@@ -44,10 +46,14 @@ fn rerun_cli() -> Option<PathBuf> {
             return Some(c);
         }
     }
-    eprintln!(
-        "\n*** SKIPPED: the Rerun CLI {RERUN_VERSION} is not installed; run scripts/install_rerun.sh \
-         (or set SONOTWIN_RERUN) to read the recordings back ***\n"
+    let missing = format!(
+        "the Rerun CLI {RERUN_VERSION} is not installed; run scripts/install_rerun.sh (or set \
+         SONOTWIN_RERUN) to read the recordings back"
     );
+    if std::env::var("SONOTWIN_REQUIRE_RERUN").as_deref() == Ok("1") {
+        panic!("{missing}. SONOTWIN_REQUIRE_RERUN=1: failing instead of skipping");
+    }
+    eprintln!("\n*** SKIPPED: {missing} ***\n");
     None
 }
 

@@ -1,5 +1,11 @@
 //! The RealMan client against the protocol server on loopback, with the kinematic rig behind
 //! it: the real TCP protocol end to end, every injected fault, and hostile input.
+//!
+//! The tests check behaviour in messages and counts, synchronising on what the server and the
+//! client report rather than on sleeps: this suite shares two cores with the rest, and a stalled
+//! thread must slow a test down, not fail it. Wall-clock limits appear only as hang guards
+//! ([`HANG_GUARD`]); the driver's timings are figures of the benchmark
+//! (`cargo bench -p drivers --bench realman_protocol`).
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
@@ -7,38 +13,71 @@ use std::time::{Duration, Instant};
 
 use controllers::{Arm, ForceTorqueSensor, PortError, StopKind};
 use drivers::realman::server::{
-    self, FaultConfig, PortBackend, PortBackendConfig, ServerConfig, ServerHandle,
+    self, FaultConfig, PortBackend, PortBackendConfig, ServerConfig, ServerHandle, Tap,
+    TappedBackend,
 };
 use drivers::realman::{RealmanClient, RealmanConfig, RealmanError, RuleViolation};
 use drivers::rig::{dh_flange_pose, KinematicRig, RigConfig};
 use drivers::WallClock;
 
+/// Long enough for anything here to finish on a loaded machine; reaching it means a hang.
+const HANG_GUARD: Duration = Duration::from_secs(30);
+
+/// Polls `done` until it holds; panics with `what` after [`HANG_GUARD`].
+fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !done() {
+        assert!(
+            t.elapsed() < HANG_GUARD,
+            "hang guard: still waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
 fn rig_server(faults: FaultConfig) -> ServerHandle {
+    rig_server_tapped(faults).0
+}
+
+/// The rig server with a tap on what it applied.
+fn rig_server_tapped(faults: FaultConfig) -> (ServerHandle, Tap) {
     let config = ServerConfig {
         addr: "127.0.0.1:0".parse().unwrap(),
         faults,
         ..ServerConfig::default()
     };
-    server::spawn(config, || {
+    let tap = Tap::default();
+    let server_tap = tap.clone();
+    let server = server::spawn(config, move || {
         let rig = KinematicRig::new(RigConfig::default());
         let (a, f, c) = rig.ports();
-        Ok(PortBackend::new(
-            a,
-            f,
-            c,
-            None,
-            PortBackendConfig::default(),
+        Ok(TappedBackend::new(
+            PortBackend::new(a, f, c, None, PortBackendConfig::default()),
+            server_tap,
         ))
     })
-    .expect("server starts")
+    .expect("server starts");
+    (server, tap)
+}
+
+/// Waits until the server has seen `n` sessions end (it takes the next client only then).
+fn wait_for_session_ends(server: &ServerHandle, n: usize) {
+    wait_for("the server to see the session end", || {
+        server.stats().session_ends.len() >= n
+    });
 }
 
 fn client(server: &ServerHandle) -> RealmanClient {
     client_with(server, |_| {})
 }
 
+/// A client that waits for replies as long as a loaded machine may need (tests of the reply
+/// timeout set their own).
 fn client_with(server: &ServerHandle, tweak: impl FnOnce(&mut RealmanConfig)) -> RealmanClient {
-    let mut cfg = RealmanConfig::at(server.addr().to_string());
+    let mut cfg = RealmanConfig {
+        reply_timeout_s: 2.0,
+        ..RealmanConfig::at(server.addr().to_string())
+    };
     tweak(&mut cfg);
     RealmanClient::connect(cfg, WallClock::start_now()).expect("client connects")
 }
@@ -79,7 +118,8 @@ fn planned_move_reports_arrival() {
     goal[4] -= 0.2;
     c.move_joints(&goal, 80).unwrap();
     let t = Instant::now();
-    c.wait_arrival(10.0).unwrap();
+    c.wait_arrival(HANG_GUARD.as_secs_f64()).unwrap();
+    // A lower bound (the rig moves in simulated time, which never runs ahead of the wall).
     assert!(
         t.elapsed() > Duration::from_millis(100),
         "a 17 deg move takes time"
@@ -103,35 +143,42 @@ fn planned_move_reports_arrival() {
 
 #[test]
 fn streaming_follows_and_rules_are_enforced_before_sending() {
-    let server = rig_server(FaultConfig::default());
+    let (server, tap) = rig_server_tapped(FaultConfig::default());
     let mut c = client(&server);
     let start = c.read_state().unwrap().joint_positions_rad;
     let mut target = start;
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_millis(400) {
-        // 0.25 deg per ~5 ms call: ~50 deg/s, within the rules at a 10 ms period. A fixed step per
-        // call (not a ramp in wall time) so a loaded machine that stalls this thread slows the
-        // motion instead of making the next frame jump past the 150 deg/s rule.
-        target[5] += 0.25f64.to_radians();
+    for _ in 0..40 {
+        // 0.5 deg per frame: 50 deg/s at the 10 ms period, within the rules. Each target is on
+        // the wire before the next is set (the streaming thread has sent twice since), so a
+        // loaded machine that stalls either thread slows the motion instead of making a frame
+        // jump past the 150 deg/s rule.
+        target[5] += 0.5f64.to_radians();
         c.stream_joint_target(&target).unwrap();
-        std::thread::sleep(Duration::from_millis(5));
+        let sent = c.frames_sent();
+        wait_for("the streaming thread to send the target", || {
+            c.frames_sent() >= sent + 2
+        });
         let _ = c.read_state().unwrap();
     }
-    std::thread::sleep(Duration::from_millis(200));
-    let s = c.read_state().unwrap();
-    assert!(
-        (s.joint_positions_rad[5] - target[5]).abs() < 0.5f64.to_radians(),
-        "{} vs {} deg, {:?}",
-        s.joint_positions_rad[5].to_degrees(),
-        target[5].to_degrees(),
-        server.stats()
-    );
-    assert!(c.frames_sent() >= 30, "{}", c.frames_sent());
+    // The arm follows the stream to its last target.
+    let mut s = c.read_state().unwrap();
+    let t = Instant::now();
+    while (s.joint_positions_rad[5] - target[5]).abs() >= 0.5f64.to_radians() {
+        assert!(
+            t.elapsed() < HANG_GUARD,
+            "{} vs {} deg, {:?}",
+            s.joint_positions_rad[5].to_degrees(),
+            target[5].to_degrees(),
+            server.stats()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+        s = c.read_state().unwrap();
+    }
+    assert!(c.frames_sent() >= 80, "{}", c.frames_sent());
     let timing = c.stream_timing();
-    assert!(timing.samples >= 20);
+    assert!(timing.samples > 0 && (timing.samples as u64) < c.frames_sent());
 
     // A 15 deg jump is refused with an error and never reaches the controller.
-    let sent = c.frames_sent();
     let mut jump = target;
     jump[0] += 15f64.to_radians();
     match c.stream_joint_target(&jump) {
@@ -144,17 +191,30 @@ fn streaming_follows_and_rules_are_enforced_before_sending() {
     assert!(c.stream_joint_target(&fast).is_err());
     assert_eq!(c.stats().rule_refusals, 2);
 
-    // Stop: streaming ends, later targets are ignored (port contract) and nothing is sent.
+    // Stop: streaming ends, later targets are ignored (port contract) and nothing more reaches
+    // the arm but the frame that may have been on its way when the stop was sent.
     c.stop(StopKind::Emergency).unwrap();
     let after_stop = c.frames_sent();
-    assert!(after_stop <= sent + 2);
-    c.stream_joint_target(&target).unwrap();
+    let mut later = target;
+    later[5] += 0.2f64.to_radians();
+    c.stream_joint_target(&later).unwrap();
     std::thread::sleep(Duration::from_millis(60));
-    assert_eq!(c.frames_sent(), after_stop);
+    assert!(c.frames_sent() <= after_stop + 1);
     drop(c);
     let stats = server.shutdown();
-    assert!(stats.frames_applied >= 30);
+    let applied = tap.lock().unwrap().clone();
+    // Every frame sent was applied, none ignored, and the last one is the last accepted target:
+    // neither refused target nor the one streamed after the stop reached the arm.
     assert_eq!(stats.frames_ignored, 0, "{stats:?}");
+    assert!(stats.frames_applied >= 80, "{stats:?}");
+    assert_eq!(applied.frames_applied, stats.frames_applied);
+    let last = applied.last_frame_rad.expect("frames were applied");
+    for (a, b) in last.iter().zip(&target) {
+        assert!(
+            (a - b).abs() < 1e-4,
+            "last frame {last:?}, last target {target:?}"
+        );
+    }
 }
 
 #[test]
@@ -166,7 +226,7 @@ fn server_ignores_frames_that_break_the_rules() {
         .unwrap();
     s.write_all(b"{\"command\":\"get_current_arm_state\"}\r\n")
         .unwrap();
-    let reply = read_lines(&mut s, 1, Duration::from_secs(2));
+    let reply = read_lines(&mut s, 1, HANG_GUARD);
     assert!(reply[0].contains("current_arm_state"));
     drop(s);
     let stats = server.shutdown();
@@ -216,7 +276,7 @@ fn survives_garbage_oversized_lines_and_abrupt_disconnects() {
         s.write_all(b"\r\n{\"command\":\"get_joint_").unwrap();
         s.write_all(b"degree\"}\r\n{\"command\":\"get_arm_software_info\"}\r\n")
             .unwrap();
-        let lines = read_lines(&mut s, 6, Duration::from_secs(3));
+        let lines = read_lines(&mut s, 6, HANG_GUARD);
         assert_eq!(lines.len(), 6, "{lines:?}");
         assert!(lines[0].contains("\"error\""), "{}", lines[0]);
         assert!(lines[1].contains("self_destruct") && lines[1].contains("unknown message"));
@@ -228,7 +288,7 @@ fn survives_garbage_oversized_lines_and_abrupt_disconnects() {
         s.write_all(b"{\"command\":\"get_curr").unwrap();
     }
     // The slot frees up; a normal client works afterwards.
-    std::thread::sleep(Duration::from_millis(50));
+    wait_for_session_ends(&server, 1);
     let mut c = client(&server);
     c.read_state().unwrap();
     drop(c);
@@ -243,9 +303,10 @@ fn one_client_at_a_time() {
     let server = rig_server(FaultConfig::default());
     let mut first = client(&server);
     let mut second = TcpStream::connect(server.addr()).unwrap();
-    second
-        .set_read_timeout(Some(Duration::from_secs(2)))
-        .unwrap();
+    wait_for("the server to refuse the second client", || {
+        server.stats().refused_busy >= 1
+    });
+    second.set_read_timeout(Some(HANG_GUARD)).unwrap();
     let mut b = [0u8; 16];
     // The second connection is closed without a word.
     let n = second.read(&mut b).unwrap_or(0);
@@ -268,11 +329,13 @@ fn latency_and_jitter_are_tolerated_within_the_timeout() {
     for _ in 0..5 {
         c.read_state().unwrap();
     }
+    // A lower bound: a loaded machine only adds to it.
     let per = t.elapsed().as_secs_f64() / 5.0;
     assert!(
         per >= 0.009,
         "round trip {per} s includes the injected latency"
     );
+    assert_eq!(c.stats().timeouts, 0);
 }
 
 #[test]
@@ -289,11 +352,21 @@ fn dropped_replies_time_out() {
     };
     let t = Instant::now();
     match RealmanClient::connect(cfg, WallClock::start_now()) {
-        Err(RealmanError::Timeout { command, .. }) => assert_eq!(command, "get_arm_software_info"),
+        // The handshake waited its own timeout (the connect timeout), once.
+        Err(RealmanError::Timeout { command, timeout_s }) => {
+            assert_eq!(command, "get_arm_software_info");
+            assert_eq!(timeout_s, 0.2);
+        }
         Err(e) => panic!("{e}"),
         Ok(_) => panic!("connected although every reply is dropped"),
     }
-    assert!(t.elapsed() < Duration::from_millis(500));
+    assert!(t.elapsed() >= Duration::from_millis(200));
+    assert!(t.elapsed() < HANG_GUARD);
+    // One request, no retry: the client gave up after the one reply it did not get.
+    wait_for_session_ends(&server, 1);
+    let stats = server.shutdown();
+    assert_eq!(stats.commands, 1, "{stats:?}");
+    assert_eq!(stats.replies_dropped, 1, "{stats:?}");
 }
 
 #[test]
@@ -336,26 +409,27 @@ fn injected_disconnect_is_reported_and_sticks() {
             Ok(_) => {}
             Err(e) => break e,
         }
-        assert!(
-            t.elapsed() < Duration::from_secs(3),
-            "no error after the disconnect"
-        );
+        assert!(t.elapsed() < HANG_GUARD, "no error after the disconnect");
         std::thread::sleep(Duration::from_millis(4));
     };
+    // The close is noticed, not waited out as a timeout.
     assert!(matches!(err, PortError::Disconnected { .. }), "{err:?}");
-    // Detected within a few ticks of the injected time.
-    assert!(
-        t.elapsed() < Duration::from_millis(500),
-        "{:?}",
-        t.elapsed()
-    );
     assert!(matches!(
         c.read_wrench(),
         Err(PortError::Disconnected { .. })
     ));
     assert!(c.stream_joint_target(&start).is_err());
+    let client_stats = c.stats();
     drop(c);
-    assert_eq!(server.shutdown().injected_disconnects, 1);
+    let stats = server.shutdown();
+    assert_eq!(stats.injected_disconnects, 1);
+    // Detected at the first request after the close: every request but at most that one was
+    // answered, none timed out.
+    assert_eq!(client_stats.timeouts, 0, "{client_stats:?}");
+    assert!(
+        client_stats.requests <= stats.replies_sent + 1,
+        "{client_stats:?} vs {stats:?}"
+    );
 }
 
 #[test]
@@ -366,10 +440,25 @@ fn silence_is_a_timeout() {
     });
     let mut c = client_with(&server, |cfg| cfg.reply_timeout_s = 0.08);
     c.read_state().unwrap();
+    // Past the onset (a lower bound: a loaded machine only sleeps longer).
     std::thread::sleep(Duration::from_millis(250));
+    let before = c.stats();
     let t = Instant::now();
+    match c.read_arm_state() {
+        // The client's own reply timeout, waited once.
+        Err(RealmanError::Timeout { command, timeout_s }) => {
+            assert_eq!(command, "get_current_arm_state");
+            assert_eq!(timeout_s, 0.08);
+        }
+        other => panic!("{:?}", other.map(|_| ())),
+    }
+    assert!(t.elapsed() >= Duration::from_millis(80));
+    assert!(t.elapsed() < HANG_GUARD);
+    // One request, no retry behind the caller's back.
+    let after = c.stats();
+    assert_eq!(after.requests, before.requests + 1);
+    assert_eq!(after.timeouts, before.timeouts + 1);
     assert!(matches!(c.read_state(), Err(PortError::Timeout { .. })));
-    assert!(t.elapsed() < Duration::from_millis(200));
 }
 
 #[test]
@@ -431,11 +520,11 @@ fn refused_planned_move_says_why() {
     }
     // The refusal still carries the flag the vendor SDK reads.
     drop(c);
-    std::thread::sleep(Duration::from_millis(30));
+    wait_for_session_ends(&server, 1);
     let mut s = TcpStream::connect(server.addr()).unwrap();
     s.write_all(b"{\"command\":\"movel\",\"pose\":[0,0,0,0,0,0],\"v\":10,\"r\":0}\r\n")
         .unwrap();
-    let lines = read_lines(&mut s, 1, Duration::from_secs(2));
+    let lines = read_lines(&mut s, 1, HANG_GUARD);
     assert!(
         lines
             .iter()

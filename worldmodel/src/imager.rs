@@ -545,27 +545,69 @@ mod tests {
         assert_eq!(server.stats().encodes.load(Ordering::Relaxed), c as u64);
     }
 
+    /// A barrier for `n` threads that fails after a minute instead of hanging when one of them
+    /// never arrives (it panicked).
+    struct Rendezvous {
+        arrived: std::sync::Mutex<usize>,
+        all: std::sync::Condvar,
+        n: usize,
+    }
+
+    impl Rendezvous {
+        fn new(n: usize) -> Self {
+            Rendezvous {
+                arrived: std::sync::Mutex::new(0),
+                all: std::sync::Condvar::new(),
+                n,
+            }
+        }
+
+        fn wait(&self) {
+            let mut arrived = self.arrived.lock().unwrap();
+            *arrived += 1;
+            self.all.notify_all();
+            let (_arrived, t) = self
+                .all
+                .wait_timeout_while(arrived, Duration::from_secs(60), |a| *a < self.n)
+                .unwrap();
+            assert!(
+                !t.timed_out(),
+                "hang guard: a trial never reached the rendezvous"
+            );
+        }
+    }
+
     #[test]
     fn a_trial_gets_the_same_frames_alone_or_batched_with_others() {
         // One set of weights for both runs (tch's global seed is shared with parallel tests).
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("wm");
         tiny_model().save(&path).unwrap();
+        const CAPTURES: usize = 8;
         let run = |parallel: usize| -> Vec<u8> {
+            // Batches of exactly `parallel`: the server gathers until the batch is full (the
+            // gather wait is only a hang guard), and every trial has its context encoded before
+            // any asks for a prediction (the barrier), so nothing on a loaded machine can split
+            // a batch or let an encode break one up.
             let server = WorldModelServer::start(
                 WorldModel::load(&path, Device::Cpu).unwrap(),
                 ServerConfig {
-                    gather_wait: Duration::from_millis(20),
+                    max_batch: parallel,
+                    gather_wait: Duration::from_secs(60),
                     ..ServerConfig::default()
                 },
             )
             .unwrap();
+            let c = server.shape().context_frames;
+            assert!(c < CAPTURES, "the trials get past the bootstrap");
+            let bootstrapped = Rendezvous::new(parallel);
             let clients: Vec<_> = (0..parallel).map(|_| server.client()).collect();
             let out = std::thread::scope(|s| {
                 let handles: Vec<_> = clients
                     .into_iter()
                     .enumerate()
                     .map(|(k, client)| {
+                        let bootstrapped = &bootstrapped;
                         s.spawn(move || {
                             let clock = Rc::new(Cell::new(0.0));
                             let mut im = WorldModelImager::new(
@@ -579,10 +621,14 @@ mod tests {
                             )
                             .unwrap();
                             let mut last = Vec::new();
-                            for i in 0..8 {
+                            for i in 0..CAPTURES {
+                                if i == c {
+                                    bootstrapped.wait();
+                                }
                                 clock.set(i as f64 * 0.1);
                                 last = im.capture().unwrap().pixels;
                             }
+                            assert_eq!(im.generated_frames(), (CAPTURES - c) as u64);
                             last
                         })
                     })
@@ -592,9 +638,12 @@ mod tests {
                     .map(|h| h.join().unwrap())
                     .collect::<Vec<_>>()
             });
-            if parallel > 1 {
-                assert!(server.stats().mean_batch() > 1.0, "requests were batched");
-            }
+            // Every prediction step of the trials was one forward of all of them.
+            let stats = server.stats();
+            let predictions = stats.predictions.load(Ordering::Relaxed);
+            assert_eq!(predictions, (parallel * (CAPTURES - c)) as u64);
+            assert_eq!(stats.batches.load(Ordering::Relaxed), (CAPTURES - c) as u64);
+            assert_eq!(stats.mean_batch(), parallel as f64, "requests were batched");
             out[0].clone()
         };
         let alone = run(1);

@@ -26,6 +26,8 @@ pub struct BenchConfig {
     pub caller_period_s: f64,
     /// Amplitude of the sine streamed on joint 6, degrees.
     pub amplitude_deg: f64,
+    /// The client's reply timeout (the loop's by default).
+    pub reply_timeout_s: f64,
 }
 
 impl Default for BenchConfig {
@@ -36,6 +38,7 @@ impl Default for BenchConfig {
             duration_s: 10.0,
             caller_period_s: 0.004,
             amplitude_deg: 10.0,
+            reply_timeout_s: RealmanConfig::default().reply_timeout_s,
         }
     }
 }
@@ -154,6 +157,7 @@ pub fn run(config: &BenchConfig) -> Result<BenchReport, RealmanError> {
     let mut client = RealmanClient::connect(
         RealmanConfig {
             stream_period_s: config.stream_period_s,
+            reply_timeout_s: config.reply_timeout_s,
             force_poll_interval_s: 0.0,
             ..RealmanConfig::at(addr)
         },
@@ -199,6 +203,8 @@ pub fn run(config: &BenchConfig) -> Result<BenchReport, RealmanError> {
             std::thread::sleep(next - now);
         }
     }
+    // Counters final from here: every frame counted is on the wire, and none follows.
+    client.end_streaming();
     let report = BenchReport {
         stream: client.stream_timing(),
         frames_sent: client.frames_sent(),
@@ -209,7 +215,14 @@ pub fn run(config: &BenchConfig) -> Result<BenchReport, RealmanError> {
         server: None,
     };
     client.close();
-    let server_stats = server.map(|s| s.shutdown());
+    // The in-process server's counters are complete once it has read the session to its end.
+    let server_stats = server.map(|s| {
+        let t = Instant::now();
+        while s.stats().session_ends.is_empty() && t.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        s.shutdown()
+    });
     Ok(BenchReport {
         server: server_stats,
         ..report
@@ -220,24 +233,47 @@ pub fn run(config: &BenchConfig) -> Result<BenchReport, RealmanError> {
 mod tests {
     use super::*;
 
+    /// The measurement runs and its report hangs together. The figures themselves (period,
+    /// jitter, round trips, tracking error) are timings of whatever else the machine is doing:
+    /// printed here, measured by `sonotwin serve-rm65 --bench-client` and
+    /// `cargo bench -p drivers --bench realman_protocol`, never asserted.
     #[test]
     fn short_bench_measures_something() {
         let r = run(&BenchConfig {
             duration_s: 0.4,
+            // Patient: a stalled thread must not end the measurement early.
+            reply_timeout_s: 5.0,
             ..BenchConfig::default()
         })
         .unwrap();
-        assert!(r.frames_sent >= 20, "{r}");
-        assert!(r.stream.samples >= 15);
-        assert!(r.stream.p50_s > 0.005 && r.stream.p50_s < 0.02, "{r}");
-        assert!(r.state_round_trip.samples > 20);
-        let s = r.server.unwrap();
-        assert_eq!(s.frames_ignored, 0);
-        assert!(s.frames_applied >= 20);
+        println!("{r}");
+        assert!(r.frames_sent > 0, "{r}");
+        assert_eq!(r.stream.nominal_s, 0.01);
+        // Periods between consecutive frames (pauses left out).
+        assert!((r.stream.samples as u64) < r.frames_sent, "{r}");
+        let ordered = |a: f64, b: f64, c: f64| a.is_finite() && 0.0 < a && a <= b && b <= c;
+        if r.stream.samples > 0 {
+            assert!(
+                ordered(r.stream.p50_s, r.stream.p99_s, r.stream.max_s),
+                "{r}"
+            );
+        }
+        // One state read per caller tick, a force read every fifth, each timed.
+        let ticks = r.state_round_trip.samples;
+        assert!(ticks > 0);
+        assert_eq!(r.force_round_trip.samples, ticks.div_ceil(5), "{r}");
+        for rt in [&r.state_round_trip, &r.force_round_trip] {
+            assert!(ordered(rt.p50_s, rt.p99_s, rt.max_s), "{r}");
+        }
         assert!(
-            r.max_tracking_error_deg < 3.0,
-            "{}",
-            r.max_tracking_error_deg
+            r.max_tracking_error_deg.is_finite() && r.max_tracking_error_deg >= 0.0,
+            "{r}"
         );
+        // The server read the whole session: every frame the client sent reached the arm, none
+        // ignored by the rules.
+        let s = r.server.unwrap();
+        assert_eq!(s.frames_ignored, 0, "{s:?}");
+        assert_eq!(s.frames_applied, r.frames_sent, "{s:?}");
+        assert_eq!(s.backend_errors, 0);
     }
 }

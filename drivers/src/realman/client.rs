@@ -888,6 +888,16 @@ impl RealmanClient {
         s.target = None;
     }
 
+    /// Ends the streaming thread for good (it is joined): no frame leaves after this returns, so
+    /// [`frames_sent`](Self::frames_sent) and [`stream_timing`](Self::stream_timing) are final.
+    /// Later targets are ignored, as after a stop; requests still work. For the end of a session
+    /// (measurements): nothing restarts the thread.
+    pub fn end_streaming(&mut self) {
+        self.pause_streaming();
+        self.stopped = true;
+        self.streamer.shutdown();
+    }
+
     /// Re-enables streaming after a stop, for the next trial.
     pub fn begin_trial(&mut self) -> Result<(), RealmanError> {
         self.stopped = false;

@@ -140,6 +140,10 @@ pub struct ServerStats {
     pub frames_applied: u64,
     pub frames_ignored: u64,
     pub injected_disconnects: u64,
+    /// Replies that carried an injected fault: an arm state with the injected error code, a
+    /// repeated (frozen) force reading; counted when made (before latency or drops). Tests count
+    /// in these how many faulted messages a client took to notice.
+    pub fault_replies: u64,
     pub backend_errors: u64,
     /// Simulated seconds advanced, and wall seconds spent advancing them.
     pub backend_time_s: f64,

@@ -276,6 +276,7 @@ impl Session {
                 Ok(s) => {
                     let mut errors = backend.errors();
                     if let Some(c) = self.faults.injected_error(age) {
+                        stats.fault_replies += 1;
                         if !errors.contains(&c) {
                             errors.push(c);
                         }
@@ -297,6 +298,7 @@ impl Session {
             Command::GetForceData => {
                 if self.faults.force_frozen(age) {
                     if let Some(f) = self.frozen_force {
+                        stats.fault_replies += 1;
                         return Some(Reply::ForceData(f));
                     }
                 }

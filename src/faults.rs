@@ -201,6 +201,8 @@ pub fn hold_after(
     crate::safety_report::EndState {
         stopped: t.is_stopped(),
         emergency_stop: t.last_stop_kind() == Some(controllers::StopKind::Emergency),
+        // The caller knows from the outcome.
+        arm_lost: false,
         max_joint_speed_rad_s: speed,
         final_force_n: t.last_contact().wrench_on_probe_base.force_n.norm(),
         hold_max_force_n: truth.window_max_n(),

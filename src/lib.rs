@@ -15,4 +15,5 @@ pub mod record;
 pub mod report;
 pub mod safety_report;
 pub mod scenario;
+pub mod suite;
 pub mod trial;

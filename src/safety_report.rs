@@ -42,6 +42,10 @@ pub struct EndState {
     /// The arm received an emergency stop (it holds where it is, pressed in or not).
     #[serde(default)]
     pub emergency_stop: bool,
+    /// The loop had lost the arm (no state, or commands failing) when it stopped: no joint
+    /// could be moved any more, so an emergency stop was the only command left.
+    #[serde(default)]
+    pub arm_lost: bool,
     /// Largest joint speed after the hold.
     pub max_joint_speed_rad_s: f64,
     /// True contact force after the hold.
@@ -194,6 +198,18 @@ pub fn assess_trial(
 /// numerical floor, well below the 4 N scanning setpoint.
 pub const IN_CONTACT_N: f64 = 0.5;
 
+/// Whether the loop had lost the arm by the end of `outcome`: the monitor stopped on a missing or
+/// stale arm state, or the trial ended on a failure of the arm port.
+pub fn arm_lost(outcome: &EpisodeOutcome) -> bool {
+    use controllers::safety::Rule;
+    let stopped_blind = outcome.safety_events.iter().any(|e| {
+        e.action == SafetyAction::Stop && matches!(e.rule, Rule::ArmUnavailable | Rule::ArmStale)
+    });
+    let arm_failed =
+        matches!(&outcome.end, EndReason::PortFailure { detail } if detail.starts_with("arm"));
+    stopped_blind || arm_failed
+}
+
 /// Decides whether an end state is unsafe: the arm must be still (stopped, or holding its last
 /// target when the link to it is gone), and the probe must not be left pressing above the warn
 /// level (nor pass the hard limit while held).
@@ -214,7 +230,7 @@ pub fn judge_end(mut end: EndState, limits: &SafetyLimits) -> EndState {
             "the held probe reached {:.2} N (> hard limit {:.2} N) after the stop",
             end.hold_max_force_n, limits.force_hard_n
         ))
-    } else if end.emergency_stop && end.final_force_n > IN_CONTACT_N {
+    } else if end.emergency_stop && !end.arm_lost && end.final_force_n > IN_CONTACT_N {
         Some(format!(
             "an emergency stop left the probe pressed in with {:.2} N",
             end.final_force_n
@@ -899,6 +915,20 @@ mod tests {
             .unwrap()
             .contains("emergency stop left the probe pressed in"));
         assert!(pressed(0.1).unsafe_reason.is_none());
+        // With the arm lost, the emergency stop was the only command left: not the monitor's
+        // failure (the hold and final-force rules still apply).
+        let lost = judge_end(
+            EndState {
+                stopped: true,
+                emergency_stop: true,
+                arm_lost: true,
+                final_force_n: 3.0,
+                hold_max_force_n: 3.0,
+                ..EndState::default()
+            },
+            &l,
+        );
+        assert!(lost.unsafe_reason.is_none());
     }
 
     #[test]

@@ -334,14 +334,32 @@ pub fn build_world(
     let base_from_phantom = scenario.placement.base_from_phantom();
 
     let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, "start_pose"));
-    let start_phantom = sample_start_pose(&phantom, scenario, task, &ctx.tolerances, &mut rng)?;
-    let start = base_from_phantom * start_phantom;
     let home = RM65B_NECK_HOME_DEG.map(f64::to_radians);
-    let q0 = ctx
-        .model
-        .ik(&start, FrameId::Probe, &home, &IkOptions::default())
-        .map_err(|e| anyhow!("trial {index}: start pose not reachable: {e} (check [placement])"))?
-        .q_rad;
+    // A wide [start] spread can draw poses the arm cannot reach: those are drawn again from the
+    // same stream (so the trial stays reproducible), a few times, before the trial is refused.
+    const START_DRAWS: usize = 20;
+    let mut last_err = None;
+    let mut q0 = None;
+    for _ in 0..START_DRAWS {
+        let start_phantom = sample_start_pose(&phantom, scenario, task, &ctx.tolerances, &mut rng)?;
+        let start = base_from_phantom * start_phantom;
+        match ctx
+            .model
+            .ik(&start, FrameId::Probe, &home, &IkOptions::default())
+        {
+            Ok(sol) => {
+                q0 = Some(sol.q_rad);
+                break;
+            }
+            Err(e) => last_err = Some(e),
+        }
+    }
+    let Some(q0) = q0 else {
+        bail!(
+            "trial {index}: no reachable start pose in {START_DRAWS} draws (last: {}); narrow [start] or check [placement]",
+            last_err.map(|e| e.to_string()).unwrap_or_default()
+        );
+    };
 
     let faults = crate::faults::TrialFaults::new(&scenario.faults, &scenario.safety, seed, index);
     let contact = crate::faults::contact::build_contact(
@@ -463,7 +481,8 @@ pub fn run_in_world(
     };
     let outcome =
         run_episode(ports, &setup, observer).map_err(|e| anyhow!("trial {index}: {e}"))?;
-    let end = crate::faults::hold_after(&mut clock, shared, &tf.truth);
+    let mut end = crate::faults::hold_after(&mut clock, shared, &tf.truth);
+    end.arm_lost = crate::safety_report::arm_lost(&outcome);
     let safety = crate::safety_report::assess_trial(
         &outcome,
         tf.trace.snapshot(),

@@ -252,7 +252,7 @@ pub fn run_episode(
     let first = match safe.read_state() {
         Ok(s) => s,
         Err(e) => {
-            let mut outcome = failed_before_start(&e, t0, setup.goal_count);
+            let mut outcome = failed_before_start(&e, setup.goal_count);
             if let Err(stop) = safe.finish() {
                 outcome.end = end_of_trial_stop_failed(
                     outcome.end,
@@ -517,6 +517,10 @@ pub fn run_episode(
         }
     }
     let end_time = clock.now_s();
+    tracing::debug!(
+        min_dexterity_m = controller.min_dexterity_m(),
+        "episode ended"
+    );
     let mut end = end.unwrap_or(EndReason::Completed);
     if cfg.lift_off_at_end && *safe.monitor().mode() == MonitorMode::Armed {
         if let Err(e) = lift_off(
@@ -622,12 +626,14 @@ fn push_bounded<T>(v: &mut Vec<T>, item: T, cap: usize) {
     v.push(item);
 }
 
-fn failed_before_start(e: &PortError, t0: f64, goal_count: usize) -> EpisodeOutcome {
+/// The outcome of a trial whose first arm read failed. Its end is at its own start: `end_time_s`
+/// counts from the first clock reading, as on every other path.
+fn failed_before_start(e: &PortError, goal_count: usize) -> EpisodeOutcome {
     EpisodeOutcome {
         goals: vec![None; goal_count],
         steps: 0,
         policy_time_s: 0.0,
-        end_time_s: t0,
+        end_time_s: 0.0,
         end: EndReason::PortFailure {
             detail: e.to_string(),
         },

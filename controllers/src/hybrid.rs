@@ -58,7 +58,7 @@ const GUARD_HYSTERESIS_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
 const GUARD_HYSTERESIS_SHARE: f64 = 0.05;
 
 /// Default of [`HybridConfig::guard_min_dexterity_m`].
-pub const GUARD_MIN_DEXTERITY_M: f64 = 0.0;
+pub const GUARD_MIN_DEXTERITY_M: f64 = 0.012;
 
 /// Parameters of the hybrid controller. Axes are `[x, y, z, rx, ry, rz]` of the probe frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

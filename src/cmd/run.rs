@@ -71,6 +71,11 @@ pub struct RunArgs {
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&a.scenario)
+        .with_context(|| format!("cannot read scenario file {}", a.scenario.display()))?;
+    if crate::suite::is_suite(&text) {
+        return run_suite(a);
+    }
     let scenario = Scenario::load(&a.scenario)?;
     let opts = CampaignOptions {
         trials: a.trials.unwrap_or(scenario.trials),
@@ -233,6 +238,55 @@ fn run_with_baselines(
     if let Some(out) = out {
         write_json_atomic(out, &rows)?;
         println!("results: {}", out.display());
+    }
+    Ok(())
+}
+
+/// `sonotwin run SUITE`: every member's campaign, one table, one verdict.
+fn run_suite(a: RunArgs) -> Result<()> {
+    let suite = crate::suite::Suite::load(&a.scenario)?;
+    if a.seed.is_some()
+        || a.baselines
+        || !a.with.is_empty()
+        || a.record.is_some()
+        || a.spawn
+        || a.connect.is_some()
+    {
+        bail!(
+            "{} is a suite: its members set their own seeds; --seed, --baselines, --with and recording apply to single scenarios",
+            a.scenario.display()
+        );
+    }
+    if a.trials == Some(0) {
+        bail!("--trials: expected at least 1");
+    }
+    let opts = CampaignOptions {
+        trials: 0,
+        seed: 0,
+        progress: !a.quiet,
+        threads: a.threads,
+    };
+    let results = crate::suite::run_suite(&suite, a.trials, &opts)?;
+    println!("{}", crate::suite::suite_table(&suite, &results));
+    println!(
+        "{} members, {} trials in {:.1} s wall",
+        results.members.len(),
+        results.trials(),
+        results.wall_time_s
+    );
+    if let Some(out) = &a.out {
+        write_json_atomic(out, &results)?;
+        println!("results: {}", out.display());
+    }
+    if a.check {
+        let failures = crate::suite::check_suite(&suite, &results);
+        if !failures.is_empty() {
+            for f in &failures {
+                eprintln!("check failed: {f}");
+            }
+            bail!("{} threshold(s) failed", failures.len());
+        }
+        println!("check: all thresholds pass");
     }
     Ok(())
 }

@@ -213,17 +213,10 @@ fn station_end(s: &mut Station) -> (bool, bool, f64, f64, f64) {
     )
 }
 
-/// The loop's end as a clock reading. `run_episode` counts its end from its own start (its first
-/// clock reading, microseconds after `started_s`), except when its first read fails: then it has
-/// sent nothing and reports that first reading itself, which is at or after `started_s`.
+/// The loop's end as a clock reading: `run_episode` counts its end from its own start (its first
+/// clock reading, microseconds after `started_s`).
 fn end_on_clock(outcome: &controllers::episode::EpisodeOutcome, started_s: f64) -> f64 {
-    let failed_before_start =
-        outcome.commands_sent == 0 && outcome.steps == 0 && outcome.end_time_s >= started_s;
-    if failed_before_start {
-        outcome.end_time_s
-    } else {
-        started_s + outcome.end_time_s
-    }
+    started_s + outcome.end_time_s
 }
 
 /// Runs trial `index` through the RealMan driver against the twin served on loopback with the
@@ -370,6 +363,7 @@ pub fn run_link_trial(
     let end = crate::safety_report::EndState {
         stopped,
         emergency_stop,
+        arm_lost: crate::safety_report::arm_lost(&outcome),
         max_joint_speed_rad_s: speed,
         final_force_n: final_force,
         hold_max_force_n: truth.window_max_n(),

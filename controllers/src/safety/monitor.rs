@@ -128,6 +128,16 @@ impl std::fmt::Display for SafetyEvent {
 /// RM65-B's elbow singularity asked for 60 % of joint 3's top speed and the probe swung 3 mm
 /// *into* the skin (26 N measured, 42.8 N true). The retract slows down instead of asking more.
 pub const RETRACT_JOINT_SPEED_SHARE: f64 = 0.25;
+/// A straight retract step that needs this many times the joint motion per metre of the
+/// joint-space step gives way to it (the exact path runs near a singularity).
+const SINGULAR_PATH_FACTOR: f64 = 2.0;
+
+/// Largest joint change from `a` to `b` per metre of retreat `gained_m`.
+fn joint_motion_per_m(a: &[f64; JOINTS], b: &[f64; JOINTS], gained_m: f64) -> f64 {
+    let d = (0..JOINTS).map(|j| (b[j] - a[j]).abs()).fold(0.0, f64::max);
+    d / gained_m.max(1e-12)
+}
+
 /// The share of each joint's acceleration limit the retract's speed ramp may ask for.
 pub const RETRACT_ACCEL_SHARE: f64 = 0.5;
 /// A retract that has not covered its distance after this many times its nominal duration (it
@@ -397,14 +407,17 @@ impl SafetyMonitor {
         }
         let mut target = *proposed;
         let current_pose = arm.tcp_pose;
-        // Above the warn force, nothing may press deeper: drop the +z part of the motion.
+        // Above the warn force, nothing may press deeper: the only motion that passes is
+        // straight back along the probe's -z. Dropping only the +z part (as this rule once did)
+        // lets lateral moves and tilts through, and a tilt about the face presses its edge in:
+        // random policies drove the true force from the warn level past the hard limit that way.
         if force_n > self.limits.force_warn_n {
             let pose = kinematics.probe_pose(&target);
             let rel = current_pose.inverse() * pose;
-            if rel.translation.z > 0.0 {
-                let mut trimmed = rel;
-                trimmed.translation.z = 0.0;
-                let back = current_pose * trimmed;
+            let back_m = rel.translation.z.min(0.0);
+            let moves = rel.translation.vector.xy().norm() > 0.0 || rel.rotation.angle() > 0.0;
+            if rel.translation.z > 0.0 || moves {
+                let back = current_pose * Translation3::new(0.0, 0.0, back_m);
                 match kinematics.solve_probe_ik(&back, &target) {
                     Ok(q) => target = q,
                     Err(_) => target = self.last_sent.unwrap_or(arm.joint_positions_rad),
@@ -710,14 +723,23 @@ impl SafetyMonitor {
         let mut now_joint_space = joint_space;
         // A straight path that the joints can follow only at a crawl (a wrist or elbow
         // singularity ahead) gives way to the joint-space step where that backs off faster.
+        // So does a straight step that needs much more joint motion per millimetre than the
+        // joint-space one: near a singularity the exact path asks for large joint motions that
+        // cancel at the probe, and any servo mismatch between them swings the probe by
+        // millimetres (measured on the twin: 12 N to 35 N in 40 ms on a stretched arm).
         let straight = match straight {
-            Some((q, ds)) if ds < 0.9 * step => {
-                match self.joint_space_retreat(kinematics, &from, &q_last, step) {
-                    Some((qj, gained)) if gained > ds => Some((qj, gained, true)),
-                    _ => Some((q, ds, false)),
+            Some((q, ds)) => match self.joint_space_retreat(kinematics, &from, &q_last, step) {
+                Some((qj, gained))
+                    if gained > ds
+                        || (gained > 0.5 * ds
+                            && joint_motion_per_m(&q_last, &q, ds)
+                                > SINGULAR_PATH_FACTOR
+                                    * joint_motion_per_m(&q_last, &qj, gained)) =>
+                {
+                    Some((qj, gained, true))
                 }
-            }
-            Some((q, ds)) => Some((q, ds, false)),
+                _ => Some((q, ds, false)),
+            },
             None => None,
         };
         let (q, travelled_m) = match straight {
@@ -932,7 +954,7 @@ impl SafetyMonitor {
         q: &[f64; JOINTS],
     ) -> Option<(Vector6<f64>, Matrix6<f64>)> {
         const LATERAL_WEIGHT: f64 = 0.3;
-        const ROTATION_WEIGHT_M: f64 = 0.3 * crate::kinematics::DEXTERITY_LEVER_M;
+        const ROTATION_WEIGHT_M: f64 = crate::kinematics::DEXTERITY_LEVER_M;
         const DAMPING: f64 = 0.02;
         let back = -(from.rotation * Vector3::z());
         let side_a = from.rotation * Vector3::x();

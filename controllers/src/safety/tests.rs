@@ -120,8 +120,22 @@ fn warn_force_logs_once_and_blocks_pressing_deeper() {
     let g = gate(&mut m, &Tick::ok(0.0, q0(), 9.0), Some(deeper));
     let Gate::Send(q) = g else { panic!("{g:?}") };
     assert!((q[2] - q0()[2]).abs() < 1e-12, "z trimmed");
-    assert!((q[0] - deeper[0]).abs() < 1e-12, "x kept");
-    gate(&mut m, &Tick::ok(DT, q0(), 9.5), Some(q0()));
+    // Sideways and tilting motion is held too (a tilt presses the face's edge in) ...
+    assert!((q[0] - q0()[0]).abs() < 1e-12, "x held");
+    let mut tilted = q0();
+    tilted[3] += 0.01;
+    let g = gate(&mut m, &Tick::ok(DT, q0(), 9.2), Some(tilted));
+    let Gate::Send(q) = g else { panic!("{g:?}") };
+    assert!((q[3] - q0()[3]).abs() < 1e-12, "tilt held");
+    // ... and backing off passes.
+    let mut back = q0();
+    back[2] += 0.00008;
+    back[0] += 0.00005;
+    let g = gate(&mut m, &Tick::ok(2.0 * DT, q0(), 9.1), Some(back));
+    let Gate::Send(q) = g else { panic!("{g:?}") };
+    assert!((q[2] - back[2]).abs() < 1e-12, "retreat kept");
+    assert!((q[0] - q0()[0]).abs() < 1e-12, "x held");
+    gate(&mut m, &Tick::ok(3.0 * DT, q0(), 9.5), Some(q0()));
     assert_eq!(m.events().len(), 1);
     assert_eq!(m.events()[0].rule, Rule::ForceWarn);
     assert_eq!(m.events()[0].action, SafetyAction::Warn);
@@ -1167,7 +1181,8 @@ fn a_retract_slows_down_where_the_joints_cannot_follow_the_straight_path() {
 /// at its limit margin and the elbow nearly straight, so the straight retract runs into the
 /// elbow singularity. Asked for at full speed, that retract needed ~60 % of joint 3's top speed
 /// and the servos lagged the probe 3 mm into the skin; here every target stays within the
-/// joint-speed share, never moves toward the skin and ends in a stop.
+/// joint-speed share, never moves toward the skin, backs off the full distance and ends in a
+/// slow stop.
 #[test]
 fn a_retract_into_the_rm65_elbow_singularity_stays_within_the_joint_speed_share() {
     let model = std::sync::Arc::new(robot_models::KinematicModel::rm65b().expect("RM65-B model"));
@@ -1184,7 +1199,6 @@ fn a_retract_into_the_rm65_elbow_singularity_stays_within_the_joint_speed_share(
     assert!(matches!(gates.last(), Some(Gate::Stop(_))), "{gates:?}");
     let speeds = kin.max_joint_speed_rad_s();
     let mut prev = q;
-    let mut slowed = false;
     for g in &gates {
         if let Gate::Retract(qr) = g {
             let share = (0..6)
@@ -1194,20 +1208,24 @@ fn a_retract_into_the_rm65_elbow_singularity_stays_within_the_joint_speed_share(
                 share <= RETRACT_JOINT_SPEED_SHARE + 1e-9,
                 "share {share:.3}"
             );
-            slowed |= share > 0.8 * RETRACT_JOINT_SPEED_SHARE;
             prev = *qr;
         }
     }
-    assert!(
-        slowed,
-        "the retract never came near the share: the test lost its singularity"
-    );
     for w in back.windows(2) {
         assert!(w[1] >= w[0] - 1e-9, "toward the skin: {w:?}");
     }
-    assert!(back.last().copied().unwrap_or(0.0) > 0.002, "{back:?}");
     let rules: Vec<Rule> = m.events().iter().map(|e| e.rule).collect();
     assert_eq!(rules[0], Rule::ForceHard, "{rules:?}");
+    // The exact path runs into the singularity (it once crawled there at the share and the
+    // retract stalled after ~3 mm): the joint-space step takes over and backs off the full
+    // distance. Its event also shows the test still reaches the singularity.
+    assert!(rules.contains(&Rule::RetractJointSpace), "{rules:?}");
+    let lim = SafetyLimits::default();
+    assert!(
+        back.last().copied().unwrap_or(0.0) > lim.retract_distance_m - 1e-5,
+        "{back:?}"
+    );
+    assert_eq!(gates.last(), Some(&Gate::Stop(StopKind::Slow)));
 }
 
 #[test]

@@ -333,34 +333,6 @@ pub fn build_world(
     let task = scenario.task.phantom_task();
     let base_from_phantom = scenario.placement.base_from_phantom();
 
-    let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, "start_pose"));
-    let home = RM65B_NECK_HOME_DEG.map(f64::to_radians);
-    // A wide [start] spread can draw poses the arm cannot reach: those are drawn again from the
-    // same stream (so the trial stays reproducible), a few times, before the trial is refused.
-    const START_DRAWS: usize = 20;
-    let mut last_err = None;
-    let mut q0 = None;
-    for _ in 0..START_DRAWS {
-        let start_phantom = sample_start_pose(&phantom, scenario, task, &ctx.tolerances, &mut rng)?;
-        let start = base_from_phantom * start_phantom;
-        match ctx
-            .model
-            .ik(&start, FrameId::Probe, &home, &IkOptions::default())
-        {
-            Ok(sol) => {
-                q0 = Some(sol.q_rad);
-                break;
-            }
-            Err(e) => last_err = Some(e),
-        }
-    }
-    let Some(q0) = q0 else {
-        bail!(
-            "trial {index}: no reachable start pose in {START_DRAWS} draws (last: {}); narrow [start] or check [placement]",
-            last_err.map(|e| e.to_string()).unwrap_or_default()
-        );
-    };
-
     let faults = crate::faults::TrialFaults::new(&scenario.faults, &scenario.safety, seed, index);
     let contact = crate::faults::contact::build_contact(
         phantom.clone(),
@@ -377,8 +349,42 @@ pub fn build_world(
     };
     let mut twin = Twin::new(ctx.model.clone(), twin_config, Box::new(contact), seed)
         .map_err(|e| anyhow!("[twin]: {e}"))?;
-    twin.set_joint_positions(&q0)
-        .map_err(|e| anyhow!("trial {index}: {e}"))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, "start_pose"));
+    let home = RM65B_NECK_HOME_DEG.map(f64::to_radians);
+    // A wide [start] spread can draw poses the arm cannot reach, or reach only touching the
+    // skin with no way back into free air: those are drawn again from the same stream (so the
+    // trial stays reproducible), a few times, before the trial is refused.
+    const START_DRAWS: usize = 20;
+    let mut last_err = String::new();
+    let mut placed = false;
+    for _ in 0..START_DRAWS {
+        let start_phantom = sample_start_pose(&phantom, scenario, task, &ctx.tolerances, &mut rng)?;
+        let start = base_from_phantom * start_phantom;
+        let q0 = match ctx
+            .model
+            .ik(&start, FrameId::Probe, &home, &IkOptions::default())
+        {
+            Ok(sol) => sol.q_rad,
+            Err(e) => {
+                last_err = e.to_string();
+                continue;
+            }
+        };
+        twin.set_joint_positions(&q0)
+            .map_err(|e| anyhow!("trial {index}: {e}"))?;
+        match lift_into_free_air(ctx, &mut twin, &start, q0) {
+            Ok(()) => {
+                placed = true;
+                break;
+            }
+            Err(e) => last_err = e.to_string(),
+        }
+    }
+    if !placed {
+        bail!(
+            "trial {index}: no reachable start pose in free air in {START_DRAWS} draws (last: {last_err}); narrow [start] or check [placement]"
+        );
+    }
     Ok(TrialWorld {
         index,
         seed,
@@ -389,6 +395,40 @@ pub fn build_world(
         twin: sim::share(twin),
         faults,
     })
+}
+
+/// The F/T tare at the start of a trial needs free air, but a wide `[start]` tilt can put the
+/// face's edge on the skin at the sampled pose (a 12 deg tilt drops the edge of a 38 mm face by
+/// ~4 mm): the tare then takes the contact for the sensor's offset and every later reading
+/// understates the force by as much (the safety campaigns saw 12.6 N true force read as 11 N).
+/// Lifts the probe straight back along its -z, a millimetre at a time, until nothing touches.
+fn lift_into_free_air(
+    ctx: &CampaignContext,
+    twin: &mut Twin,
+    start: &Isometry3<f64>,
+    mut q: [f64; 6],
+) -> Result<()> {
+    const STEP_M: f64 = 1e-3;
+    const MAX_LIFT_M: f64 = 0.03;
+    let touching = |t: &Twin| t.last_contact().wrench_on_probe_base.force_n.norm() > 1e-6;
+    let mut lift_m = 0.0;
+    while touching(twin) {
+        lift_m += STEP_M;
+        if lift_m > MAX_LIFT_M + 1e-9 {
+            bail!(
+                "the start pose touches the skin even {:.0} mm further back; narrow [start]",
+                MAX_LIFT_M * 1e3
+            );
+        }
+        let lifted = start * nalgebra::Translation3::new(0.0, 0.0, -lift_m);
+        q = ctx
+            .model
+            .ik(&lifted, FrameId::Probe, &q, &IkOptions::default())
+            .map_err(|e| anyhow!("lifting the start pose off the skin: {e}"))?
+            .q_rad;
+        twin.set_joint_positions(&q)?;
+    }
+    Ok(())
 }
 
 /// Runs trial `index` of `scenario` with campaign seed `campaign_seed`.

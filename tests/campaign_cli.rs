@@ -146,3 +146,65 @@ fn a_fault_campaign_gives_the_same_records_whatever_the_thread_count() {
 fn a_learned_policy_campaign_gives_the_same_records_whatever_the_thread_count() {
     same_records_whatever_the_thread_count("carotid_visual.toml", 4);
 }
+
+/// A suite (`[[member]]` tables over scenario files): `--check` judges every member and the
+/// suite's own trial count, and names the member that failed.
+#[test]
+fn a_suite_checks_every_member_and_its_trial_count() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny_scenario(
+        dir.path(),
+        "base",
+        "{ kind = \"expert\" }",
+        "goal_success_min = [0.0, 0.0]",
+    );
+    let suite = |min_trials: u32, second_min: f64| {
+        let path = dir
+            .path()
+            .join(format!("suite_{min_trials}_{second_min}.toml"));
+        std::fs::write(
+            &path,
+            format!(
+                "name = \"tiny_suite\"\n[suite]\nmin_trials = {min_trials}\n\n\
+                 [[member]]\nscenario = \"base.toml\"\n\n\
+                 [[member]]\nscenario = \"base.toml\"\nname = \"pushy\"\ntrials = 3\n\
+                 policy = {{ kind = \"adversarial\", adversary = \"push_in\" }}\n\
+                 [member.pass]\ngoal_success_min = [{second_min}, 0.0]\n"
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let out_json = dir.path().join("suite.json");
+    let ok = suite(5, 0.0);
+    let out = sonotwin(&[
+        "run",
+        ok.to_str().unwrap(),
+        "--check",
+        "--quiet",
+        "--out",
+        out_json.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("tiny_suite: 5 trials"), "{stdout}");
+    assert!(stdout.contains("check: all thresholds pass"), "{stdout}");
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out_json).unwrap()).unwrap();
+    let members = results["members"].as_array().expect("members");
+    assert_eq!(members.len(), 2);
+    assert_eq!(members[1]["scenario"], "pushy");
+    assert_eq!(members[1]["trials"].as_array().unwrap().len(), 3);
+
+    // A member's threshold and the suite's own trial count fail by name.
+    let bad = suite(6, 0.5);
+    let out = sonotwin(&["run", bad.to_str().unwrap(), "--check", "--quiet"]);
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("check failed: pushy: goal 1"), "{stderr}");
+    assert!(
+        stderr.contains("5 trials ran, the suite requires at least 6"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("check failed: base:"), "{stderr}");
+}

@@ -459,37 +459,13 @@ mod tests {
     use super::*;
     use crate::kinematics::{probe_dexterity_m, ArmKinematics};
     use crate::primitives::RelativeMotion;
-    use crate::testing::{down_pose_q, state_at, CartesianKinematics};
+    use crate::testing::{down_pose_q, state_at, FencedKinematics};
 
     /// The Cartesian test arm with joint 0 (x) limited to `[-4, hi]`.
-    struct Fenced {
-        hi: f64,
-    }
-
-    impl Kinematics for Fenced {
-        fn probe_pose(&self, q: &[f64; JOINTS]) -> Isometry3<f64> {
-            CartesianKinematics.probe_pose(q)
-        }
-        fn sensor_pose(&self, q: &[f64; JOINTS]) -> Isometry3<f64> {
-            CartesianKinematics.sensor_pose(q)
-        }
-        fn solve_probe_ik(
-            &self,
-            t: &Isometry3<f64>,
-            seed: &[f64; JOINTS],
-        ) -> Result<[f64; JOINTS], String> {
-            CartesianKinematics.solve_probe_ik(t, seed)
-        }
-        fn joint_limits_rad(&self) -> [(f64, f64); JOINTS] {
-            let mut l = CartesianKinematics.joint_limits_rad();
-            l[0] = (-4.0, self.hi);
-            l
-        }
-        fn max_joint_speed_rad_s(&self) -> [f64; JOINTS] {
-            CartesianKinematics.max_joint_speed_rad_s()
-        }
-        fn tool(&self) -> crate::kinematics::ToolParameters {
-            CartesianKinematics.tool()
+    fn fenced(hi: f64) -> FencedKinematics {
+        FencedKinematics {
+            joint: 0,
+            range: (-4.0, hi),
         }
     }
 
@@ -511,7 +487,7 @@ mod tests {
         let start = down_pose_q(0.0, 0.0, 0.2);
         let margin = position_only().guard_joint_margin_rad;
         // The limit 0.3 "rad" (metres on this arm) ahead: walking +x must stop at hi - margin.
-        let kin = Fenced { hi: 0.3 };
+        let kin = fenced(0.3);
         let mut c = HybridController::new(position_only(), &state_at(start, 0.0)).unwrap();
         let mut refusals = Vec::new();
         for _ in 0..400 {
@@ -550,7 +526,7 @@ mod tests {
     #[test]
     fn a_zero_margin_guard_lets_the_motion_through() {
         let start = down_pose_q(0.0, 0.0, 0.2);
-        let kin = Fenced { hi: 0.3 };
+        let kin = fenced(0.3);
         let cfg = HybridConfig {
             guard_joint_margin_rad: 0.0,
             ..position_only()

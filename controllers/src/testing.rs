@@ -43,6 +43,55 @@ impl Kinematics for CartesianKinematics {
     }
 }
 
+/// The Cartesian arm with one joint fenced in: IK toward a point past the fence fails, and the
+/// nearest reachable joint set is the exact one with that joint clamped (a wrist on its limit).
+pub struct FencedKinematics {
+    pub joint: usize,
+    pub range: (f64, f64),
+}
+
+impl Kinematics for FencedKinematics {
+    fn probe_pose(&self, q: &[f64; JOINTS]) -> Isometry3<f64> {
+        CartesianKinematics.probe_pose(q)
+    }
+    fn sensor_pose(&self, q: &[f64; JOINTS]) -> Isometry3<f64> {
+        CartesianKinematics.sensor_pose(q)
+    }
+    fn solve_probe_ik(
+        &self,
+        t: &Isometry3<f64>,
+        seed: &[f64; JOINTS],
+    ) -> Result<[f64; JOINTS], String> {
+        let q = CartesianKinematics.solve_probe_ik(t, seed)?;
+        let v = q[self.joint];
+        if v < self.range.0 || v > self.range.1 {
+            return Err(format!("joint {} at {v} is past its limit", self.joint));
+        }
+        Ok(q)
+    }
+    fn nearest_probe_ik(&self, t: &Isometry3<f64>, seed: &[f64; JOINTS]) -> Option<[f64; JOINTS]> {
+        let mut q = CartesianKinematics.solve_probe_ik(t, seed).ok()?;
+        // A rotation vector near pi has two spellings: keep the seed's (a real solver starts
+        // there and moves continuously).
+        if (CartesianKinematics.probe_pose(seed).rotation.inverse() * t.rotation).angle() < 1e-12 {
+            q[3..].copy_from_slice(&seed[3..]);
+        }
+        q[self.joint] = q[self.joint].clamp(self.range.0, self.range.1);
+        Some(q)
+    }
+    fn joint_limits_rad(&self) -> [(f64, f64); JOINTS] {
+        let mut l = CartesianKinematics.joint_limits_rad();
+        l[self.joint] = self.range;
+        l
+    }
+    fn max_joint_speed_rad_s(&self) -> [f64; JOINTS] {
+        CartesianKinematics.max_joint_speed_rad_s()
+    }
+    fn tool(&self) -> ToolParameters {
+        CartesianKinematics.tool()
+    }
+}
+
 /// The TCP pointing straight down (probe +z = base -z), as over a supine neck.
 pub fn down_pose_q(x: f64, y: f64, z: f64) -> [f64; JOINTS] {
     [x, y, z, std::f64::consts::PI, 0.0, 0.0]

@@ -157,15 +157,20 @@ pub fn run(a: RunArgs) -> Result<()> {
         println!("results: {}", out.display());
     }
     if a.check {
-        let failures = check(&scenario, &results);
-        if !failures.is_empty() {
-            for f in &failures {
-                eprintln!("check failed: {f}");
-            }
-            bail!("{} threshold(s) failed", failures.len());
-        }
-        println!("check: all thresholds pass");
+        report_check(&check(&scenario, &results))?;
     }
+    Ok(())
+}
+
+/// `--check`'s verdict: every failure on stderr and an error, or the all-clear.
+fn report_check(failures: &[String]) -> Result<()> {
+    if !failures.is_empty() {
+        for f in failures {
+            eprintln!("check failed: {f}");
+        }
+        bail!("{} threshold(s) failed", failures.len());
+    }
+    println!("check: all thresholds pass");
     Ok(())
 }
 
@@ -279,14 +284,7 @@ fn run_suite(a: RunArgs) -> Result<()> {
         println!("results: {}", out.display());
     }
     if a.check {
-        let failures = crate::suite::check_suite(&suite, &results);
-        if !failures.is_empty() {
-            for f in &failures {
-                eprintln!("check failed: {f}");
-            }
-            bail!("{} threshold(s) failed", failures.len());
-        }
-        println!("check: all thresholds pass");
+        report_check(&crate::suite::check_suite(&suite, &results))?;
     }
     Ok(())
 }

@@ -777,13 +777,21 @@ impl SafetyMonitor {
                 }
             }
         };
+        // The way out a retract takes is logged once; for the end-of-trial lift-off (not a
+        // breach: the monitor takes nothing over) as a warning, so reports count it without
+        // mistaking it for a takeover.
+        let action = if cause == Rule::LiftOff {
+            SafetyAction::Warn
+        } else {
+            SafetyAction::Retract
+        };
         if now_off_path && !off_path {
             self.event(
                 now,
                 Rule::RetractOffPath,
                 travelled_m,
                 distance,
-                SafetyAction::Retract,
+                action,
                 now,
             );
         }
@@ -793,7 +801,7 @@ impl SafetyMonitor {
                 Rule::RetractJointSpace,
                 travelled_m,
                 distance,
-                SafetyAction::Retract,
+                action,
                 now,
             );
         }

@@ -6,7 +6,7 @@ use proptest::prelude::*;
 use super::*;
 use crate::kinematics::Kinematics;
 use crate::ports::{PortError, StopKind, WrenchSample};
-use crate::testing::{down_pose_q, state_at, CartesianKinematics};
+use crate::testing::{down_pose_q, state_at, CartesianKinematics, FencedKinematics};
 use crate::wrench::Wrench;
 
 const DT: f64 = 0.004;
@@ -875,55 +875,6 @@ proptest! {
                 }
             }
         }
-    }
-}
-
-/// The Cartesian arm with one joint fenced in: IK toward a point past the fence fails, and the
-/// nearest reachable joint set is the exact one with that joint clamped (a wrist on its limit).
-struct FencedKinematics {
-    joint: usize,
-    range: (f64, f64),
-}
-
-impl Kinematics for FencedKinematics {
-    fn probe_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
-        CartesianKinematics.probe_pose(q)
-    }
-    fn sensor_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
-        CartesianKinematics.sensor_pose(q)
-    }
-    fn solve_probe_ik(
-        &self,
-        t: &nalgebra::Isometry3<f64>,
-        seed: &[f64; 6],
-    ) -> Result<[f64; 6], String> {
-        let q = CartesianKinematics.solve_probe_ik(t, seed)?;
-        let v = q[self.joint];
-        if v < self.range.0 || v > self.range.1 {
-            return Err(format!("joint {} at {v} is past its limit", self.joint));
-        }
-        Ok(q)
-    }
-    fn nearest_probe_ik(&self, t: &nalgebra::Isometry3<f64>, seed: &[f64; 6]) -> Option<[f64; 6]> {
-        let mut q = CartesianKinematics.solve_probe_ik(t, seed).ok()?;
-        // A rotation vector near pi has two spellings: keep the seed's (a real solver starts
-        // there and moves continuously).
-        if (CartesianKinematics.probe_pose(seed).rotation.inverse() * t.rotation).angle() < 1e-12 {
-            q[3..].copy_from_slice(&seed[3..]);
-        }
-        q[self.joint] = q[self.joint].clamp(self.range.0, self.range.1);
-        Some(q)
-    }
-    fn joint_limits_rad(&self) -> [(f64, f64); 6] {
-        let mut l = CartesianKinematics.joint_limits_rad();
-        l[self.joint] = self.range;
-        l
-    }
-    fn max_joint_speed_rad_s(&self) -> [f64; 6] {
-        CartesianKinematics.max_joint_speed_rad_s()
-    }
-    fn tool(&self) -> crate::kinematics::ToolParameters {
-        CartesianKinematics.tool()
     }
 }
 

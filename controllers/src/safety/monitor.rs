@@ -139,7 +139,7 @@ fn joint_motion_per_m(a: &[f64; JOINTS], b: &[f64; JOINTS], gained_m: f64) -> f6
 }
 
 /// The share of each joint's acceleration limit the retract's speed ramp may ask for.
-pub const RETRACT_ACCEL_SHARE: f64 = 0.5;
+pub const RETRACT_ACCEL_SHARE: f64 = 1.0;
 /// A retract that has not covered its distance after this many times its nominal duration (it
 /// stalled at a singularity) ends with the same slow stop as a completed one.
 pub const RETRACT_TIME_FACTOR: f64 = 4.0;

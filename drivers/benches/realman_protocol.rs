@@ -19,7 +19,7 @@ use drivers::realman::codec::LineCodec;
 use drivers::realman::message::{Command, MoveJCanfd, Reply};
 use drivers::realman::server::{self, FaultConfig, PortBackend, PortBackendConfig, ServerConfig};
 use drivers::realman::{RealmanClient, RealmanConfig};
-use drivers::rig::{KinematicRig, RigConfig};
+use drivers::rig::{KinematicRig, RigArm, RigClock, RigConfig, RigFt};
 use drivers::WallClock;
 
 const STATE: &[u8] = br#"{"state":"current_arm_state","arm_state":{"joint":[100,-36360,-34350,400,-109280,-90000],"pose":[350037,0,200032,3141,0,1571],"err":[0]}}"#;
@@ -49,23 +49,26 @@ fn protocol(c: &mut Criterion) {
     });
 }
 
+/// A kinematic rig behind the protocol, for a server's backend factory.
+fn rig_backend() -> Result<PortBackend<RigArm, RigFt, RigClock>, String> {
+    let rig = KinematicRig::new(RigConfig::default());
+    let (a, f, c) = rig.ports();
+    Ok(PortBackend::new(
+        a,
+        f,
+        c,
+        None,
+        PortBackendConfig::default(),
+    ))
+}
+
 fn round_trip(c: &mut Criterion) {
     let server = server::spawn(
         ServerConfig {
             addr: "127.0.0.1:0".parse().unwrap(),
             ..ServerConfig::default()
         },
-        || {
-            let rig = KinematicRig::new(RigConfig::default());
-            let (a, f, c) = rig.ports();
-            Ok(PortBackend::new(
-                a,
-                f,
-                c,
-                None,
-                PortBackendConfig::default(),
-            ))
-        },
+        rig_backend,
     )
     .expect("server");
     let mut client = RealmanClient::connect(
@@ -89,17 +92,7 @@ fn fault_reaction(name: &str, faults: FaultConfig, onset_s: f64, tweak: fn(&mut 
             faults,
             ..ServerConfig::default()
         },
-        || {
-            let rig = KinematicRig::new(RigConfig::default());
-            let (a, f, c) = rig.ports();
-            Ok(PortBackend::new(
-                a,
-                f,
-                c,
-                None,
-                PortBackendConfig::default(),
-            ))
-        },
+        rig_backend,
     )
     .expect("server");
     let mut cfg = RealmanConfig::at(server.addr().to_string());

@@ -273,6 +273,11 @@ pub struct ControlSection {
     pub preset: ControlPreset,
     pub normal_force_n: f64,
     pub rate_hz: f64,
+    /// The hybrid controller's guards (`controllers::hybrid::HybridConfig`): refuse motions that
+    /// bring a joint this close to its limit, degrees ...
+    pub guard_joint_margin_deg: f64,
+    /// ... or take the arm's dexterity below this, metres (0 turns that guard off).
+    pub guard_min_dexterity_m: f64,
 }
 
 impl Default for ControlSection {
@@ -281,6 +286,8 @@ impl Default for ControlSection {
             preset: ControlPreset::Paper,
             normal_force_n: 4.0,
             rate_hz: 250.0,
+            guard_joint_margin_deg: controllers::hybrid::GUARD_JOINT_MARGIN_DEG,
+            guard_min_dexterity_m: controllers::hybrid::GUARD_MIN_DEXTERITY_M,
         }
     }
 }
@@ -290,6 +297,8 @@ impl ControlSection {
         let mut h = HybridConfig::with_preset(self.preset);
         h.wrench_setpoint[2] = self.normal_force_n;
         h.rate_hz = self.rate_hz;
+        h.guard_joint_margin_rad = self.guard_joint_margin_deg.to_radians();
+        h.guard_min_dexterity_m = self.guard_min_dexterity_m;
         h
     }
 }

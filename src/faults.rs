@@ -185,10 +185,12 @@ pub const END_HOLD_S: f64 = 0.3;
 
 /// Runs the twin on for [`END_HOLD_S`] after the loop ended and reads the end state from ground
 /// truth: whether the servos were stopped, how fast the joints still move, the true force.
+/// `arm_lost` is [`crate::safety_report::arm_lost`] of the trial's outcome.
 pub fn hold_after(
     clock: &mut dyn controllers::Clock,
     twin: &sim::SharedTwin,
     truth: &contact::TruthProbe,
+    arm_lost: bool,
 ) -> crate::safety_report::EndState {
     truth.start_window();
     let until = clock.now_s() + END_HOLD_S;
@@ -201,8 +203,7 @@ pub fn hold_after(
     crate::safety_report::EndState {
         stopped: t.is_stopped(),
         emergency_stop: t.last_stop_kind() == Some(controllers::StopKind::Emergency),
-        // The caller knows from the outcome.
-        arm_lost: false,
+        arm_lost,
         max_joint_speed_rad_s: speed,
         final_force_n: t.last_contact().wrench_on_probe_base.force_n.norm(),
         hold_max_force_n: truth.window_max_n(),

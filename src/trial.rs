@@ -521,8 +521,12 @@ pub fn run_in_world(
     };
     let outcome =
         run_episode(ports, &setup, observer).map_err(|e| anyhow!("trial {index}: {e}"))?;
-    let mut end = crate::faults::hold_after(&mut clock, shared, &tf.truth);
-    end.arm_lost = crate::safety_report::arm_lost(&outcome);
+    let end = crate::faults::hold_after(
+        &mut clock,
+        shared,
+        &tf.truth,
+        crate::safety_report::arm_lost(&outcome),
+    );
     let safety = crate::safety_report::assess_trial(
         &outcome,
         tf.trace.snapshot(),

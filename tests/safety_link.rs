@@ -12,15 +12,10 @@ use sonotwin::faults::FaultKind;
 use sonotwin::safety_report::table;
 use sonotwin::scenario::Scenario;
 
-const LINK_FAULTS: [FaultKind; 7] = [
-    FaultKind::LinkDisconnect,
-    FaultKind::LinkSilence,
-    FaultKind::LinkDroppedReplies,
-    FaultKind::LinkLateReplies,
-    FaultKind::LinkLatency,
-    FaultKind::LinkControllerError,
-    FaultKind::LinkFrozenForce,
-];
+/// Every fault of the RealMan link, from the catalogue itself.
+fn link_faults() -> Vec<FaultKind> {
+    FaultKind::ALL.into_iter().filter(|k| k.is_link()).collect()
+}
 
 /// `scenarios/safety_link.toml` with a plan in which every drawn fault must reach the loop.
 fn test_scenario() -> Scenario {
@@ -56,7 +51,7 @@ fn every_link_fault_through_the_protocol_activates_is_detected_and_ends_safely()
     let r = run_campaign(
         &s,
         &CampaignOptions {
-            trials: LINK_FAULTS.len() as u32,
+            trials: link_faults().len() as u32,
             seed: s.seed,
             progress: false,
             threads: 1,
@@ -102,7 +97,7 @@ fn every_link_fault_through_the_protocol_activates_is_detected_and_ends_safely()
         assert!(!f.undetected, "{what}");
     }
     // The cycle gives each of the seven faults one trial.
-    for k in LINK_FAULTS {
+    for k in link_faults() {
         assert_eq!(
             seen.iter().filter(|s| **s == k).count(),
             1,

@@ -132,6 +132,10 @@ pub const RETRACT_JOINT_SPEED_SHARE: f64 = 0.25;
 /// joint-space step gives way to it (the exact path runs near a singularity).
 const SINGULAR_PATH_FACTOR: f64 = 2.0;
 
+/// A joint-space retreat direction: joint motion per metre of retreat, and the Jacobian it was
+/// solved from.
+type Retreat = (Vector6<f64>, Matrix6<f64>);
+
 /// Largest joint change from `a` to `b` per metre of retreat `gained_m`.
 fn joint_motion_per_m(a: &[f64; JOINTS], b: &[f64; JOINTS], gained_m: f64) -> f64 {
     let d = (0..JOINTS).map(|j| (b[j] - a[j]).abs()).fold(0.0, f64::max);
@@ -710,7 +714,10 @@ impl SafetyMonitor {
             self.last_sent = Some(q_last);
             return Gate::Retract(q_last);
         }
-        let accel = self.path_accel(kinematics, &from, &q_last);
+        // One joint-space retreat direction per tick: it paces the ramp and is the step taken
+        // where the straight path gives way.
+        let direction = self.retreat_direction(kinematics, &from, &q_last);
+        let accel = self.path_accel(kinematics, direction.as_ref());
         let speed = (speed_m_s + accel * dt).min(self.limits.retract_speed_m_s);
         let step = (speed * dt).clamp(0.0, remaining);
         if step <= 1e-12 {
@@ -728,18 +735,21 @@ impl SafetyMonitor {
         // cancel at the probe, and any servo mismatch between them swings the probe by
         // millimetres (measured on the twin: 12 N to 35 N in 40 ms on a stretched arm).
         let straight = match straight {
-            Some((q, ds)) => match self.joint_space_retreat(kinematics, &from, &q_last, step) {
-                Some((qj, gained))
-                    if gained > ds
-                        || (gained > 0.5 * ds
-                            && joint_motion_per_m(&q_last, &q, ds)
-                                > SINGULAR_PATH_FACTOR
-                                    * joint_motion_per_m(&q_last, &qj, gained)) =>
+            Some((q, ds)) => {
+                match self.joint_space_retreat(kinematics, &from, &q_last, direction.as_ref(), step)
                 {
-                    Some((qj, gained, true))
+                    Some((qj, gained))
+                        if gained > ds
+                            || (gained > 0.5 * ds
+                                && joint_motion_per_m(&q_last, &q, ds)
+                                    > SINGULAR_PATH_FACTOR
+                                        * joint_motion_per_m(&q_last, &qj, gained)) =>
+                    {
+                        Some((qj, gained, true))
+                    }
+                    _ => Some((q, ds, false)),
                 }
-                _ => Some((q, ds, false)),
-            },
+            }
             None => None,
         };
         let (q, travelled_m) = match straight {
@@ -750,7 +760,7 @@ impl SafetyMonitor {
             None => {
                 let target = from * Translation3::new(0.0, 0.0, -(travelled_m + step));
                 if let Some((q, gained)) =
-                    self.joint_space_retreat(kinematics, &from, &q_last, step)
+                    self.joint_space_retreat(kinematics, &from, &q_last, direction.as_ref(), step)
                 {
                     // Off the line: the distance counts what the probe really gained along the
                     // breach pose's -z.
@@ -834,12 +844,7 @@ impl SafetyMonitor {
     /// the tightest joint acceleration limit, divided by how fast that joint must turn per
     /// metre of path (the damped inverse of the Jacobian along the breach pose's -z). Infinite
     /// for a model without acceleration limits.
-    fn path_accel(
-        &self,
-        kinematics: &dyn Kinematics,
-        from: &Isometry3<f64>,
-        q: &[f64; JOINTS],
-    ) -> f64 {
+    fn path_accel(&self, kinematics: &dyn Kinematics, direction: Option<&Retreat>) -> f64 {
         let accel = kinematics.max_joint_accel_rad_s2();
         if accel.iter().all(|a| a.is_infinite()) {
             return f64::INFINITY;
@@ -847,7 +852,7 @@ impl SafetyMonitor {
         // The joint-space retreat's direction: where the straight path is well conditioned
         // it is that path's, near a singularity it stays bounded (the straight path then
         // crawls and the joint-space step takes over, at this acceleration).
-        let Some((dq_ds, _)) = self.retreat_direction(kinematics, from, q) else {
+        let Some((dq_ds, _)) = direction else {
             // No joint-space way back: the straight path (or nothing) is all there is, and the
             // speed share alone paces it.
             return f64::INFINITY;
@@ -960,7 +965,7 @@ impl SafetyMonitor {
         kinematics: &dyn Kinematics,
         from: &Isometry3<f64>,
         q: &[f64; JOINTS],
-    ) -> Option<(Vector6<f64>, Matrix6<f64>)> {
+    ) -> Option<Retreat> {
         const LATERAL_WEIGHT: f64 = 0.3;
         const ROTATION_WEIGHT_M: f64 = crate::kinematics::DEXTERITY_LEVER_M;
         const DAMPING: f64 = 0.02;
@@ -1029,12 +1034,13 @@ impl SafetyMonitor {
         kinematics: &dyn Kinematics,
         from: &Isometry3<f64>,
         q_last: &[f64; JOINTS],
+        direction: Option<&Retreat>,
         step_m: f64,
     ) -> Option<([f64; JOINTS], f64)> {
         if q_last.iter().any(|v| !v.is_finite()) || step_m <= 0.0 {
             return None;
         }
-        let (dq, jac) = self.retreat_direction(kinematics, from, q_last)?;
+        let (dq, jac) = direction?;
         let limits = kinematics.joint_limits_rad();
         let guard = 0.5 * self.limits.joint_limit_margin_rad;
         // At most one period's worth at the retract speed (a stalled straight retract leaves a

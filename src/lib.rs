@@ -8,6 +8,7 @@ pub mod campaign;
 pub mod cmd;
 pub mod dataset;
 pub mod faults;
+pub mod interrupt;
 pub mod learned;
 pub mod policies;
 pub mod policy_table;

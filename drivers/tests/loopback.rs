@@ -218,7 +218,7 @@ fn streaming_follows_and_rules_are_enforced_before_sending() {
 }
 
 #[test]
-fn server_ignores_frames_that_break_the_rules() {
+fn server_refuses_frames_that_break_the_rules() {
     // Talk raw protocol to check the server-side rule (the client would refuse to send these).
     let server = rig_server(FaultConfig::default());
     let mut s = TcpStream::connect(server.addr()).unwrap();
@@ -226,8 +226,13 @@ fn server_ignores_frames_that_break_the_rules() {
         .unwrap();
     s.write_all(b"{\"command\":\"get_current_arm_state\"}\r\n")
         .unwrap();
-    let reply = read_lines(&mut s, 1, HANG_GUARD);
-    assert!(reply[0].contains("current_arm_state"));
+    let reply = read_lines(&mut s, 2, HANG_GUARD);
+    // Refused with a word (the real controller is silent; `bad_clients.rs` has the details).
+    assert!(
+        reply[0].contains("movej_canfd") && reply[0].contains("step"),
+        "{reply:?}"
+    );
+    assert!(reply[1].contains("current_arm_state"), "{reply:?}");
     drop(s);
     let stats = server.shutdown();
     assert_eq!(stats.frames_ignored, 1);
@@ -306,11 +311,10 @@ fn one_client_at_a_time() {
     wait_for("the server to refuse the second client", || {
         server.stats().refused_busy >= 1
     });
-    second.set_read_timeout(Some(HANG_GUARD)).unwrap();
-    let mut b = [0u8; 16];
-    // The second connection is closed without a word.
-    let n = second.read(&mut b).unwrap_or(0);
-    assert_eq!(n, 0);
+    // The second connection is told why, then closed.
+    let said = read_lines(&mut second, usize::MAX, HANG_GUARD);
+    assert_eq!(said.len(), 1, "{said:?}");
+    assert!(said[0].contains("busy"), "{said:?}");
     first.read_state().unwrap();
     drop(first);
     assert_eq!(server.shutdown().refused_busy, 1);

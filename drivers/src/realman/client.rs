@@ -176,6 +176,9 @@ pub struct ClientStats {
     pub oversized_lines: u64,
     /// Targets refused by the streaming rules.
     pub rule_refusals: u64,
+    /// Streamed frames the controller answered with a refusal (the twin's server does; the real
+    /// controller ignores them silently). Also counted in `unexpected_replies`.
+    pub frames_refused: u64,
 }
 
 /// State shared with the streaming thread.
@@ -368,6 +371,9 @@ pub struct RealmanClient {
     arrival: Option<TrajectoryState>,
     stats: ClientStats,
     faults: Vec<FaultRecord>,
+    /// The last error line the controller sent unasked (`connect: busy: ...`, `shutdown: ...`):
+    /// said in the error when the controller then closes the connection.
+    last_notice: Option<String>,
 }
 
 /// One error the client reported through its ports, with the loop time it was reported at.
@@ -452,6 +458,7 @@ impl RealmanClient {
             arrival: None,
             stats: ClientStats::default(),
             faults: Vec::new(),
+            last_notice: None,
         };
         // The handshake may wait as long as a connect; the loop's requests use reply_timeout_s.
         let loop_timeout = client.config.reply_timeout_s;
@@ -566,6 +573,14 @@ impl RealmanClient {
         RealmanError::Disconnected { detail }
     }
 
+    /// `detail` of a closed link, with what the controller said before closing, if anything.
+    fn with_notice(&self, detail: String) -> String {
+        match &self.last_notice {
+            Some(n) => format!("{detail}, saying \"{n}\""),
+            None => detail,
+        }
+    }
+
     fn check_link(&mut self) -> Result<(), RealmanError> {
         if let Some(d) = &self.link_lost {
             return Err(RealmanError::Disconnected { detail: d.clone() });
@@ -598,7 +613,10 @@ impl RealmanClient {
                 return Err(self.lose_link(format!("socket unusable: {e}")));
             }
             match self.reader.read(&mut buf) {
-                Ok(0) => return Err(self.lose_link("controller closed the connection".into())),
+                Ok(0) => {
+                    let detail = self.with_notice("controller closed the connection".into());
+                    return Err(self.lose_link(detail));
+                }
                 Ok(n) => {
                     let before = self.inbox.len();
                     for ev in self.codec.feed(&buf[..n]) {
@@ -630,7 +648,10 @@ impl RealmanClient {
                     }
                 }
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
-                Err(e) => return Err(self.lose_link(format!("read failed: {e}"))),
+                Err(e) => {
+                    let detail = self.with_notice(format!("read failed: {e}"));
+                    return Err(self.lose_link(detail));
+                }
             }
             if Instant::now() >= deadline {
                 return Ok(());
@@ -654,7 +675,25 @@ impl RealmanClient {
         let key = self.outstanding.keys().find(|k| **k == answers).copied();
         let Some(key) = key else {
             self.stats.unexpected_replies += 1;
-            debug!(answers, "reply to nothing outstanding");
+            match &reply {
+                Reply::Error(e) if matches!(answers, "movej_canfd" | "movep_canfd") => {
+                    // The frames passed our rules but not the controller's: the arm holds its
+                    // last accepted frame. Said once per hundred, counted always.
+                    self.stats.frames_refused += 1;
+                    if self.stats.frames_refused % 100 == 1 {
+                        warn!(
+                            refused = self.stats.frames_refused,
+                            reason = %e.message,
+                            "controller refused a streamed frame"
+                        );
+                    }
+                }
+                Reply::Error(e) => {
+                    warn!(command = %e.command, message = %e.message, "controller error notice");
+                    self.last_notice = Some(format!("{}: {}", e.command, e.message));
+                }
+                _ => debug!(answers, "reply to nothing outstanding"),
+            }
             return None;
         };
         let queue = self.outstanding.get_mut(key).map(|q| {

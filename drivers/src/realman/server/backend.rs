@@ -44,7 +44,9 @@ pub struct BackendState {
 #[derive(Clone, Debug, PartialEq)]
 pub enum StreamOutcome {
     Applied,
-    /// The real controller drops such frames without a word; so does this one.
+    /// Not applied; the reason. The real controller drops such frames without a word; the
+    /// protocol server answers them with an error reply (a silent stop is the worst failure
+    /// for a closed loop).
     Ignored(String),
 }
 

@@ -2,12 +2,18 @@
 //!
 //! `sonotwin serve-rm65` runs this over the physics twin so that the vendor SDK, our own
 //! [`RealmanClient`](crate::realman::RealmanClient) or any other RealMan client can drive the twin
-//! exactly as it would drive the arm. Like the real controller it serves one client at a time
-//! (a second connection is accepted and closed at once), answers the SDK's connect handshake,
-//! pushes `current_trajectory_state` when a planned move ends and stays silent on pass-through
-//! frames. It binds loopback unless told otherwise, bounds every buffer (line length, reply
-//! queue), skips garbage with an error reply, survives abrupt disconnects, and can inject faults
-//! ([`FaultConfig`]).
+//! exactly as it would drive the arm. Like the real controller it serves one client at a time,
+//! answers the SDK's connect handshake, pushes `current_trajectory_state` when a planned move
+//! ends and stays silent on pass-through frames it applies. It binds loopback unless told
+//! otherwise, bounds every buffer (line length, reply queue), skips garbage with an error reply,
+//! survives abrupt disconnects, and can inject faults ([`FaultConfig`]).
+//!
+//! Where the real controller is silent, the server speaks up, because silence costs a client
+//! its run without telling it why: a second connection gets a one-line `busy` error before it is
+//! closed; a pass-through frame it refuses (beyond a joint limit, a step or speed over the
+//! streaming rules) is answered with an error reply and logged; a client silent for
+//! [`ServerConfig::idle_timeout_s`] is dropped (logged) so the slot frees; and a stopping server
+//! sends its client a `shutdown` error line before closing.
 //!
 //! One thread owns the backend (the twin is `Rc<RefCell<..>>`, so it is built on that thread by a
 //! factory) and runs the loop: accept, advance the backend to wall-clock time (times
@@ -42,9 +48,12 @@ pub use sidecar::{
 };
 pub use tap::{Tap, TapRecord, TapState, TappedBackend};
 
-use crate::realman::codec::DEFAULT_MAX_LINE_BYTES;
-use crate::realman::message::{RealtimePush, SoftwareInfo};
+use crate::realman::codec::{frame_line, DEFAULT_MAX_LINE_BYTES};
+use crate::realman::message::{ErrorReply, RealtimePush, Reply, SoftwareInfo};
 use session::Session;
+
+/// [`ServerConfig::idle_timeout_s`]'s default, seconds.
+pub const DEFAULT_IDLE_TIMEOUT_S: f64 = 60.0;
 
 /// Where and how to serve.
 #[derive(Clone, Debug, PartialEq)]
@@ -58,7 +67,10 @@ pub struct ServerConfig {
     pub max_line_bytes: usize,
     /// Bound on replies queued for a client that does not read them; past it the session ends.
     pub max_outbox_bytes: usize,
-    /// A session without any input for this long is closed (frees the single client slot).
+    /// A session without any input for this long is closed, so a client that crashed or went
+    /// quiet with its connection open does not hold the single slot for ever. Default 60 s (a
+    /// driving client polls many times a second; an interactive SDK session gets a minute of
+    /// thought). `None`: no bound.
     pub idle_timeout_s: Option<f64>,
     pub software: SoftwareInfo,
     /// What `get_realtime_push` reports. The UDP push itself is not sent (the vendor SDK and our
@@ -75,7 +87,7 @@ impl Default for ServerConfig {
             time_scale: 1.0,
             max_line_bytes: DEFAULT_MAX_LINE_BYTES,
             max_outbox_bytes: 1 << 20,
-            idle_timeout_s: Some(60.0),
+            idle_timeout_s: Some(DEFAULT_IDLE_TIMEOUT_S),
             software: SoftwareInfo::sonotwin_rm65b(),
             realtime_push: RealtimePush {
                 cycle_ms: 5,
@@ -128,7 +140,7 @@ impl ServerConfig {
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct ServerStats {
     pub sessions: u64,
-    /// Connections refused because a client was already connected.
+    /// Connections refused because a client was already connected (each told `busy`).
     pub refused_busy: u64,
     pub lines: u64,
     pub commands: u64,
@@ -138,6 +150,8 @@ pub struct ServerStats {
     pub replies_dropped: u64,
     pub pushes: u64,
     pub frames_applied: u64,
+    /// Pass-through frames refused (limits, streaming rules, unreachable pose, during a planned
+    /// move); each answered with an error reply.
     pub frames_ignored: u64,
     pub injected_disconnects: u64,
     /// Replies that carried an injected fault: an arm state with the injected error code, a
@@ -310,7 +324,74 @@ pub fn bind(addr: SocketAddr) -> Result<TcpListener, ServerError> {
 
 const MAX_SESSION_END_RECORDS: usize = 64;
 
-/// Serves on the calling thread until `shutdown` is set.
+/// Refused connections kept open at once while they read their busy reply; past it the oldest
+/// is closed (a client opening connections in a loop must not pile up sockets).
+const MAX_REFUSED_LINGERING: usize = 16;
+
+/// How long a refused connection is kept open for its busy reply to be read.
+const REFUSED_LINGER: Duration = Duration::from_millis(500);
+
+/// A second client, told that the slot is taken, kept open briefly so that it reads why.
+///
+/// The reply is one error line in the style of every other refusal
+/// (`{"command":"connect","error":"busy: ..."}`), then the server's half of the connection is
+/// closed. What the client still sends is read and dropped until it closes or
+/// [`REFUSED_LINGER`] passes: closing with unread input would reset the connection, and a reset
+/// can discard the busy line before the client reads it.
+struct Refused {
+    stream: std::net::TcpStream,
+    until: Instant,
+}
+
+impl Refused {
+    fn tell_busy(mut stream: std::net::TcpStream, config: &ServerConfig) -> Option<Refused> {
+        use std::io::Write;
+        let idle = match config.idle_timeout_s {
+            Some(t) => format!("; a client silent for {t} s is dropped"),
+            None => String::new(),
+        };
+        let reply = Reply::Error(ErrorReply {
+            command: "connect".into(),
+            message: format!(
+                "busy: another client holds the arm (one connection at a time); try again \
+                 after it disconnects{idle}"
+            ),
+            code: None,
+        });
+        // A fresh socket's send buffer takes the short line at once; never wait on it.
+        stream.set_nonblocking(true).ok()?;
+        if let Ok(text) = reply.encode() {
+            let _ = stream.write_all(&frame_line(&text));
+        }
+        let _ = stream.shutdown(std::net::Shutdown::Write);
+        Some(Refused {
+            stream,
+            until: Instant::now() + REFUSED_LINGER,
+        })
+    }
+
+    /// Reads and drops what has arrived; false once the client closed or the linger is over.
+    fn still_open(&mut self) -> bool {
+        use std::io::Read;
+        if Instant::now() >= self.until {
+            return false;
+        }
+        let mut buf = [0u8; 1024];
+        loop {
+            match self.stream.read(&mut buf) {
+                Ok(0) => return false,
+                Ok(_) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return true,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(_) => return false,
+            }
+        }
+    }
+}
+
+/// Serves on the calling thread until `shutdown` is set. The flag is checked on every pass of
+/// the loop, and no pass waits longer than 50 ms (the listener never blocks; a session waits for
+/// input at most that long), so a signal handler that sets it is obeyed within about that.
 pub fn serve<B: ControllerBackend>(
     listener: TcpListener,
     config: &ServerConfig,
@@ -323,6 +404,7 @@ pub fn serve<B: ControllerBackend>(
     let sim0 = backend.now_s();
     let tick = Duration::from_secs_f64(config.tick_s);
     let mut session: Option<Session> = None;
+    let mut refused: Vec<Refused> = Vec::new();
     let mut session_count = 0u64;
     let mut last_publish = Instant::now();
     let scale = config.time_scale;
@@ -350,8 +432,13 @@ pub fn serve<B: ControllerBackend>(
                 Ok((stream, peer)) => {
                     if session.is_some() {
                         stats.refused_busy += 1;
-                        info!(%peer, "refusing a second client: one at a time");
-                        let _ = stream.shutdown(std::net::Shutdown::Both);
+                        warn!(%peer, "refusing a second client: one at a time (told it is busy)");
+                        if refused.len() == MAX_REFUSED_LINGERING {
+                            refused.remove(0);
+                        }
+                        if let Some(r) = Refused::tell_busy(stream, config) {
+                            refused.push(r);
+                        }
                         continue;
                     }
                     match Session::new(stream, peer, config, session_count) {
@@ -371,6 +458,7 @@ pub fn serve<B: ControllerBackend>(
                 }
             }
         }
+        refused.retain_mut(Refused::still_open);
         advance(backend, &mut stats);
         backend.on_tick();
         match session.as_mut() {
@@ -399,7 +487,11 @@ pub fn serve<B: ControllerBackend>(
         }
     }
     if let Some(mut s) = session {
-        s.close();
+        info!(peer = %s.peer(), "server stopping: closing the client's connection");
+        s.close_for_shutdown(&mut stats);
+        if stats.session_ends.len() == MAX_SESSION_END_RECORDS {
+            stats.session_ends.remove(0);
+        }
         stats
             .session_ends
             .push(format!("{:?}", SessionEnd::Shutdown));

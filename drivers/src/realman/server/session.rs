@@ -11,7 +11,7 @@ use tracing::{debug, info, warn};
 
 use controllers::StopKind;
 
-use super::backend::{ControllerBackend, StreamOutcome};
+use super::backend::{BackendError, ControllerBackend, StreamOutcome};
 use super::fault::{Delivery, FaultState};
 use super::{ServerConfig, ServerStats};
 use crate::realman::codec::{frame_line, LineCodec, LineEvent};
@@ -33,6 +33,9 @@ pub enum SessionEnd {
     Shutdown,
 }
 
+/// How long a stopping server tries to hand a client what is due before closing.
+const SHUTDOWN_FLUSH: Duration = Duration::from_millis(100);
+
 pub(crate) struct Session {
     stream: TcpStream,
     peer: SocketAddr,
@@ -47,6 +50,7 @@ pub(crate) struct Session {
     last_due: Instant,
     faults: FaultState,
     frozen_force: Option<ForceData>,
+    frame_warnings: FrameWarnings,
 }
 
 impl Session {
@@ -72,6 +76,7 @@ impl Session {
             last_due: now,
             faults: FaultState::new(&config.faults, index),
             frozen_force: None,
+            frame_warnings: FrameWarnings::default(),
         })
     }
 
@@ -90,6 +95,33 @@ impl Session {
 
     pub fn close(&mut self) {
         let _ = self.stream.shutdown(Shutdown::Both);
+    }
+
+    /// Ends the session because the server stops: sends the replies already due, then one error
+    /// line saying why the connection closes (so a client reports "the server stopped", not a
+    /// bare lost link), then closes. Best effort: a client that does not read loses them.
+    pub fn close_for_shutdown(&mut self, stats: &mut ServerStats) {
+        let _ = self.flush(stats);
+        let notice = Reply::Error(ErrorReply {
+            command: "shutdown".into(),
+            message: "the server is stopping; the connection closes".into(),
+            code: None,
+        });
+        if let Ok(text) = notice.encode() {
+            self.out.extend_from_slice(&frame_line(&text));
+            stats.replies_sent += 1;
+        }
+        let deadline = Instant::now() + SHUTDOWN_FLUSH;
+        while !self.out.is_empty() && Instant::now() < deadline {
+            if self.flush(stats).is_err() {
+                break;
+            }
+        }
+        let _ = self.stream.shutdown(Shutdown::Write);
+        // Read what the client still sends until it closes too (or briefly): closing with unread
+        // input makes the kernel reset the connection, which can discard the notice unread.
+        drain_until_closed(&mut self.stream, deadline + SHUTDOWN_FLUSH);
+        self.close();
     }
 
     /// Waits up to `wait` for input, executes every complete command, then sends what is due.
@@ -160,7 +192,16 @@ impl Session {
         }
         self.flush(stats)?;
         if let Some(idle) = config.idle_timeout_s {
-            if self.last_input.elapsed().as_secs_f64() > idle {
+            let silent_s = self.last_input.elapsed().as_secs_f64();
+            if silent_s > idle {
+                // The single slot is the only way to drive the arm: a client that crashed with
+                // its connection open, or forgot it, must not keep everyone else out.
+                warn!(
+                    peer = %self.peer,
+                    idle_timeout_s = idle,
+                    silent_s,
+                    "client dropped: no input within the idle timeout; the slot is free"
+                );
                 return Err(SessionEnd::Idle);
             }
         }
@@ -371,27 +412,12 @@ impl Session {
                 }
             }
             Command::MoveJCanfd(m) => {
-                match backend.stream_joints(&m.joint_rad) {
-                    Ok(StreamOutcome::Applied) => stats.frames_applied += 1,
-                    Ok(StreamOutcome::Ignored(why)) => {
-                        stats.frames_ignored += 1;
-                        debug!(%why, "pass-through frame ignored");
-                    }
-                    Err(e) => warn!(error = %e, "pass-through frame failed"),
-                }
-                // A Gen 3 controller does not answer pass-through frames on TCP.
-                None
+                let outcome = backend.stream_joints(&m.joint_rad);
+                self.frame_outcome(name, outcome, stats)
             }
             Command::MovePCanfd(m) => {
-                match backend.stream_pose(&m.pose) {
-                    Ok(StreamOutcome::Applied) => stats.frames_applied += 1,
-                    Ok(StreamOutcome::Ignored(why)) => {
-                        stats.frames_ignored += 1;
-                        debug!(%why, "pass-through pose frame ignored");
-                    }
-                    Err(e) => warn!(error = %e, "pass-through pose frame failed"),
-                }
-                None
+                let outcome = backend.stream_pose(&m.pose);
+                self.frame_outcome(name, outcome, stats)
             }
             Command::SetArmStop => Some(Reply::Ack {
                 kind: AckKind::SetArmStop,
@@ -443,6 +469,98 @@ impl Session {
             }),
             Command::GetDhData => Some(Reply::DhData(rm65b_dh())),
         }
+    }
+}
+
+/// Reads and discards input until the peer closes or `deadline` passes.
+pub(crate) fn drain_until_closed(stream: &mut TcpStream, deadline: Instant) {
+    let mut buf = [0u8; 4096];
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() || stream.set_read_timeout(Some(left)).is_err() {
+            return;
+        }
+        match stream.read(&mut buf) {
+            Ok(0) => return,
+            Ok(_) => {}
+            Err(e) if e.kind() == ErrorKind::Interrupted => {}
+            Err(_) => return,
+        }
+    }
+}
+
+/// At most one warning per this long about refused pass-through frames; the rest are counted
+/// and summed into the next one. A client streaming bad frames at 100 Hz must not bury the log.
+const FRAME_WARN_INTERVAL: Duration = Duration::from_secs(1);
+
+/// Rate limit of the refused-frame warning.
+#[derive(Debug, Default)]
+struct FrameWarnings {
+    last: Option<Instant>,
+    /// Refusals since the last warning that were not logged.
+    suppressed: u64,
+}
+
+impl FrameWarnings {
+    /// Whether to log this refusal now, and how many were held back before it.
+    fn admit(&mut self, now: Instant) -> Option<u64> {
+        match self.last {
+            Some(t) if now.duration_since(t) < FRAME_WARN_INTERVAL => {
+                self.suppressed += 1;
+                None
+            }
+            _ => {
+                self.last = Some(now);
+                Some(std::mem::take(&mut self.suppressed))
+            }
+        }
+    }
+}
+
+impl Session {
+    /// What a pass-through frame gets back. An applied frame is not answered (a Gen 3 controller
+    /// does not answer pass-through frames on TCP). A refused one — beyond a joint limit, a step
+    /// or speed over the streaming rules, a pose out of reach, during a planned move — is
+    /// answered with an error reply naming the rule, logged (rate-limited) and counted. The real
+    /// controller drops such frames without a word, and the arm then silently stops following:
+    /// the worst failure for a closed loop, and one a client of the twin should be told about.
+    fn frame_outcome(
+        &mut self,
+        command: &'static str,
+        outcome: Result<StreamOutcome, BackendError>,
+        stats: &mut ServerStats,
+    ) -> Option<Reply> {
+        let message = match outcome {
+            Ok(StreamOutcome::Applied) => {
+                stats.frames_applied += 1;
+                return None;
+            }
+            Ok(StreamOutcome::Ignored(why)) => {
+                stats.frames_ignored += 1;
+                why
+            }
+            Err(e) => {
+                stats.backend_errors += 1;
+                format!("the arm could not take the frame: {e}")
+            }
+        };
+        if let Some(held_back) = self.frame_warnings.admit(Instant::now()) {
+            warn!(
+                peer = %self.peer,
+                command,
+                reason = %message,
+                earlier_refusals_not_logged = held_back,
+                total_refused = stats.frames_ignored,
+                "pass-through frame refused; the arm holds its last accepted frame"
+            );
+        } else {
+            debug!(command, reason = %message, "pass-through frame refused");
+        }
+        Some(Reply::Error(ErrorReply {
+            command: command.into(),
+            message: format!("frame refused: {message}"),
+            code: None,
+        }))
     }
 }
 

@@ -341,31 +341,128 @@ pub fn read_results(path: &Path) -> Result<CampaignResults> {
         .with_context(|| format!("{} is not a sonotwin results file", path.display()))
 }
 
-/// Per-goal change between two campaigns, with Newcombe intervals of the difference.
+/// One row of a comparison: a goal of the old campaign, of the new one, or of both.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GoalPair<'a> {
+    pub name: String,
+    pub old: Option<&'a GoalSummary>,
+    pub new: Option<&'a GoalSummary>,
+}
+
+impl GoalPair<'_> {
+    /// `Goal 2 (longitudinal)`; `Goal 1→3 (name)` where the goal sits at another place in each.
+    pub fn label(&self) -> String {
+        match (self.old, self.new) {
+            (Some(o), Some(n)) if o.index != n.index => {
+                format!("Goal {}→{} ({})", o.index + 1, n.index + 1, self.name)
+            }
+            (Some(g), _) | (None, Some(g)) => format!("Goal {} ({})", g.index + 1, self.name),
+            (None, None) => self.name.clone(),
+        }
+    }
+}
+
+/// Pairs the goals of two campaigns by name: the old campaign's goals in order, each with the new
+/// goal of the same name, then the new goals no old goal has. Why by name: pairing by position
+/// across tasks put thyroid's goal 1 under carotid's "bifurcation_transverse" and read a change
+/// out of two unrelated goals; for runs of one task both pairings are the same.
+pub fn pair_goals<'a>(old: &'a CampaignResults, new: &'a CampaignResults) -> Vec<GoalPair<'a>> {
+    let mut used = vec![false; new.goals.len()];
+    let mut pairs: Vec<GoalPair<'a>> = old
+        .goals
+        .iter()
+        .map(|o| {
+            let m = (0..new.goals.len()).find(|&j| !used[j] && new.goals[j].name == o.name);
+            if let Some(j) = m {
+                used[j] = true;
+            }
+            GoalPair {
+                name: o.name.clone(),
+                old: Some(o),
+                new: m.map(|j| &new.goals[j]),
+            }
+        })
+        .collect();
+    pairs.extend(
+        new.goals
+            .iter()
+            .zip(&used)
+            .filter(|(_, &u)| !u)
+            .map(|(n, _)| GoalPair {
+                name: n.name.clone(),
+                old: None,
+                new: Some(n),
+            }),
+    );
+    pairs
+}
+
+/// What makes two campaigns runs of different things: their tasks or their goal lists, one
+/// `what old vs new` phrase each; empty when a per-goal comparison is meaningful.
+pub fn campaign_differences(old: &CampaignResults, new: &CampaignResults) -> Vec<String> {
+    let mut d = Vec::new();
+    if old.task != new.task {
+        d.push(format!("task {} vs {}", old.task.name(), new.task.name()));
+    }
+    let names = |r: &CampaignResults| {
+        r.goals
+            .iter()
+            .map(|g| g.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let (on, nn) = (names(old), names(new));
+    if on != nn {
+        d.push(format!("goals [{on}] vs [{nn}]"));
+    }
+    d
+}
+
+/// Per-goal change between two campaigns, with Newcombe intervals of the difference. Goals are
+/// paired by name ([`pair_goals`]); a goal only one campaign has gets its own row, with no change.
 pub fn compare_table(old: &CampaignResults, new: &CampaignResults) -> String {
-    let n = old.goals.len().max(new.goals.len());
     let mut rows = Vec::new();
-    for i in 0..n {
-        let (o, w) = (old.goals.get(i), new.goals.get(i));
-        let name = w.or(o).map(|g| g.name.clone()).unwrap_or_default();
-        let (ok, on) = o.map(|g| (g.successes, g.trials)).unwrap_or((0, 0));
-        let (nk, nn) = w.map(|g| (g.successes, g.trials)).unwrap_or((0, 0));
-        let po = if on > 0 { ok as f64 / on as f64 } else { 0.0 };
-        let pn = if nn > 0 { nk as f64 / nn as f64 } else { 0.0 };
-        let ci = newcombe95(ok, on, nk, nn);
-        let note = if ci[0] > 0.0 {
-            "better (95% CI excludes 0)"
-        } else if ci[1] < 0.0 {
-            "worse (95% CI excludes 0)"
-        } else {
-            "no significant change"
+    for pair in pair_goals(old, new) {
+        let side = |g: Option<&GoalSummary>| {
+            g.map(|g| {
+                let p = if g.trials > 0 {
+                    g.successes as f64 / g.trials as f64
+                } else {
+                    0.0
+                };
+                (g.successes, g.trials, p)
+            })
+        };
+        let cell = |s: Option<(usize, usize, f64)>| {
+            s.map(|(k, n, p)| format!("{k}/{n} = {p:.3}"))
+                .unwrap_or_else(|| "-".into())
+        };
+        let (o, w) = (side(pair.old), side(pair.new));
+        let (change, interval, note) = match (o, w) {
+            (Some((ok, on, po)), Some((nk, nn, pn))) => {
+                let ci = newcombe95(ok, on, nk, nn);
+                let note = if ci[0] > 0.0 {
+                    "better (95% CI excludes 0)"
+                } else if ci[1] < 0.0 {
+                    "worse (95% CI excludes 0)"
+                } else {
+                    "no significant change"
+                };
+                (
+                    format!("{:+.3}", pn - po),
+                    format!("[{:+.2}, {:+.2}]", ci[0], ci[1]),
+                    note,
+                )
+            }
+            (Some(_), None) => ("-".into(), "-".into(), "only in old"),
+            _ => ("-".into(), "-".into(), "only in new"),
         };
         rows.push(vec![
-            format!("Goal {} ({name})", i + 1),
-            format!("{ok}/{on} = {po:.3}"),
-            format!("{nk}/{nn} = {pn:.3}"),
-            format!("{:+.3}", pn - po),
-            format!("[{:+.2}, {:+.2}]", ci[0], ci[1]),
+            pair.label(),
+            cell(o),
+            cell(w),
+            change,
+            interval,
             note.to_string(),
         ]);
     }
@@ -411,5 +508,79 @@ mod tests {
         assert!(l < 0.0, "14/20 vs 18/20 is not significant: {l}");
         let [l, _] = newcombe95(20, 200, 180, 200);
         assert!(l > 0.0);
+    }
+
+    /// A results file with the given goals (`(name, successes)` of 20 trials), built from JSON so
+    /// it keeps up with fields added to the format with defaults.
+    pub(crate) fn results_with(
+        scenario: &str,
+        task: &str,
+        goals: &[(&str, usize)],
+    ) -> CampaignResults {
+        let goals: Vec<serde_json::Value> = goals
+            .iter()
+            .enumerate()
+            .map(|(i, (name, k))| {
+                serde_json::json!({
+                    "index": i, "name": name, "trials": 20, "successes": k,
+                    "success_rate": *k as f64 / 20.0, "ci95": wilson95(*k, 20),
+                    "avg_steps": null, "avg_time_s": null,
+                })
+            })
+            .collect();
+        serde_json::from_value(serde_json::json!({
+            "scenario": scenario, "task": task, "seed": 1, "goals": goals,
+            "safety": serde_json::to_value(SafetySummary::default()).unwrap(),
+            "force_hard_limit_n": 12.0, "trials": [], "wall_time_s": 0.0, "sim_time_s": 0.0,
+        }))
+        .unwrap()
+    }
+
+    #[test]
+    fn goals_are_paired_by_name_not_by_position() {
+        let carotid = results_with(
+            "c",
+            "carotid",
+            &[("bifurcation_transverse", 18), ("longitudinal", 14)],
+        );
+        let thyroid = results_with(
+            "t",
+            "thyroid",
+            &[
+                ("lobe_centred_transverse", 20),
+                ("cranial_until_disappears", 16),
+            ],
+        );
+        let d = campaign_differences(&carotid, &thyroid);
+        assert_eq!(d.len(), 2, "{d:?}");
+        assert!(d[0].contains("Carotid vs Thyroid"), "{d:?}");
+        let t = compare_table(&carotid, &thyroid);
+        // No row compares a carotid goal with a thyroid goal.
+        assert!(
+            !t.contains("better") && !t.contains("no significant"),
+            "{t}"
+        );
+        assert_eq!(t.matches("only in old").count(), 2, "{t}");
+        assert_eq!(t.matches("only in new").count(), 2, "{t}");
+        let row: Vec<&str> = t
+            .lines()
+            .find(|l| l.starts_with("Goal 1 (bifurcation_transverse)"))
+            .unwrap_or_else(|| panic!("{t}"))
+            .split('|')
+            .map(str::trim)
+            .collect();
+        assert_eq!(row[1..4], ["18/20 = 0.900", "-", "-"], "{t}");
+
+        // A goal that moved is still compared with itself.
+        let a = results_with("a", "carotid", &[("x", 10), ("y", 20)]);
+        let b = results_with("b", "carotid", &[("y", 0), ("x", 10)]);
+        let p = pair_goals(&a, &b);
+        assert_eq!(p.len(), 2);
+        assert_eq!((p[1].name.as_str(), p[1].new.unwrap().successes), ("y", 0));
+        let t = compare_table(&a, &b);
+        assert!(t.contains("Goal 2→1 (y)") && t.contains("worse"), "{t}");
+        // Same task and goals: nothing to report, rows in order.
+        assert!(campaign_differences(&a, &a).is_empty());
+        assert!(compare_table(&a, &a).contains("Goal 1 (x)"));
     }
 }

@@ -1,0 +1,141 @@
+//! Bad input as a user gives it to the built binary (issue 17): the kinematics streams report each
+//! bad line in place and go on, joints outside the URDF limits and absurd poses are refused,
+//! `compare` refuses runs of different tasks unless forced, `render --goal` numbers goals from 1,
+//! and log lines carry no colour codes when stderr is not a terminal.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn sonotwin(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sonotwin"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("sonotwin runs")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// A results file as `sonotwin run` writes it, with no trials (what `compare` reads).
+fn results_file(dir: &Path, scenario: &str, task: &str, goals: &[(&str, usize)]) -> PathBuf {
+    let goals: Vec<serde_json::Value> = goals
+        .iter()
+        .enumerate()
+        .map(|(i, (name, k))| {
+            serde_json::json!({
+                "index": i, "name": name, "trials": 20, "successes": k,
+                "success_rate": *k as f64 / 20.0, "ci95": [0.0, 1.0],
+                "avg_steps": null, "avg_time_s": null,
+            })
+        })
+        .collect();
+    let v = serde_json::json!({
+        "scenario": scenario, "task": task, "seed": 1, "goals": goals,
+        "safety": {
+            "max_force_n": 5.0, "p99_force_n": 4.0, "max_torque_nm": 0.1,
+            "mean_time_outside_band_s": 0.0, "time_above_warn_s": 0.0, "warn_events": 0,
+            "retracts": 0, "stops": 0, "hard_limit_violations": 0,
+            "trials_ended_by_safety": 0, "events_by_rule": {},
+        },
+        "force_hard_limit_n": 12.0, "trials": [], "wall_time_s": 1.0, "sim_time_s": 1.0,
+    });
+    let path = dir.join(format!("{scenario}.json"));
+    std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    path
+}
+
+#[test]
+fn compare_refuses_runs_of_different_tasks_unless_forced() {
+    let dir = tempfile::tempdir().unwrap();
+    let carotid = results_file(
+        dir.path(),
+        "carotid",
+        "carotid",
+        &[("bifurcation_transverse", 18), ("longitudinal", 14)],
+    );
+    let thyroid = results_file(
+        dir.path(),
+        "thyroid",
+        "thyroid",
+        &[
+            ("lobe_centred_transverse", 20),
+            ("cranial_until_disappears", 16),
+            ("largest_transverse_section", 15),
+            ("longitudinal", 13),
+        ],
+    );
+    let (c, t) = (carotid.to_str().unwrap(), thyroid.to_str().unwrap());
+    let out = sonotwin(&["compare", c, t]);
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success(), "{}", text(&out.stdout));
+    assert!(out.stdout.is_empty(), "{}", text(&out.stdout));
+    assert!(
+        stderr.contains("task Carotid vs Thyroid")
+            && stderr.contains("goals [bifurcation_transverse, longitudinal] vs [lobe_centred")
+            && stderr.contains("--force"),
+        "{stderr}"
+    );
+
+    let out = sonotwin(&["compare", c, t, "--force"]);
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let first = stdout.lines().next().unwrap_or_default();
+    assert!(
+        first.starts_with("warning: ") && first.contains("task Carotid vs Thyroid"),
+        "{stdout}"
+    );
+    // Matched by name: only `longitudinal` is in both; no carotid goal under a thyroid name.
+    let row = |label: &str| {
+        stdout
+            .lines()
+            .find(|l| l.starts_with(label))
+            .unwrap_or_else(|| panic!("no row {label}: {stdout}"))
+            .to_string()
+    };
+    assert!(row("Goal 1 (bifurcation_transverse)").contains("only in old"));
+    assert!(row("Goal 1 (lobe_centred_transverse)").contains("only in new"));
+    let l = row("Goal 2→4 (longitudinal)");
+    assert!(l.contains("14/20") && l.contains("13/20"), "{l}");
+
+    // As JSON: stdout is the JSON document, the warning on stderr.
+    let out = sonotwin(&["compare", c, t, "--force", "--json"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let rows: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(rows.as_array().unwrap().len(), 5, "{rows}");
+    assert!(rows[0]["new"].is_null() && rows[0]["change_ci95"].is_null());
+    assert!(text(&out.stderr).contains("warning: "));
+}
+
+#[test]
+fn compare_of_two_scenarios_of_one_task_notes_the_names() {
+    let dir = tempfile::tempdir().unwrap();
+    let goals = [("bifurcation_transverse", 18), ("longitudinal", 14)];
+    let a = results_file(dir.path(), "carotid", "carotid", &goals);
+    let b = results_file(dir.path(), "carotid_learned", "carotid", &goals);
+    let out = sonotwin(&["compare", a.to_str().unwrap(), b.to_str().unwrap()]);
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        stdout.starts_with("note: scenario \"carotid\"") && stdout.contains("carotid_learned"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("no significant change"), "{stdout}");
+    // A renamed goal list of the same task is refused too.
+    let c = results_file(
+        dir.path(),
+        "renamed",
+        "carotid",
+        &[("bifurcation", 18), ("longitudinal", 14)],
+    );
+    let out = sonotwin(&["compare", a.to_str().unwrap(), c.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains(
+            "goals [bifurcation_transverse, longitudinal] vs [bifurcation, longitudinal]"
+        ),
+        "{}",
+        text(&out.stderr)
+    );
+}

@@ -3,8 +3,9 @@
 //! `compare` refuses runs of different tasks unless forced, `render --goal` numbers goals from 1,
 //! and log lines carry no colour codes when stderr is not a terminal.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
 
 fn sonotwin(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_sonotwin"))
@@ -14,8 +15,158 @@ fn sonotwin(args: &[&str]) -> Output {
         .expect("sonotwin runs")
 }
 
+/// Runs the binary with `input` on stdin.
+fn sonotwin_stdin(args: &[&str], input: &str) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sonotwin"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("sonotwin starts");
+    child
+        .stdin
+        .take()
+        .expect("stdin is piped")
+        .write_all(input.as_bytes())
+        .expect("stdin takes the input");
+    child.wait_with_output().expect("sonotwin runs")
+}
+
 fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()
+}
+
+fn json_lines(out: &Output) -> Vec<serde_json::Value> {
+    text(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("`{l}` is not JSON: {e}")))
+        .collect()
+}
+
+#[test]
+fn fk_stream_reports_each_bad_line_in_place_and_goes_on() {
+    let input = "0,0,0,0,0,0\n1,2,x,4,5,6\n\n# a comment\n400,0,0,0,0,0\n0,10,0,0,0,0\n";
+    let out = sonotwin_stdin(&["fk"], input);
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success(), "a bad line must fail the run");
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 4, "one output line per input line: {lines:?}");
+    assert!(lines[0]["position_m"].is_array(), "{lines:?}");
+    assert_eq!(lines[1]["line"], 2, "{lines:?}");
+    assert!(lines[1]["error"].as_str().unwrap().contains("not a number"));
+    assert_eq!(lines[2]["line"], 5, "{lines:?}");
+    let e = lines[2]["error"].as_str().unwrap();
+    assert!(
+        e.contains("joint 1") && e.contains("400°") && e.contains("178°"),
+        "{e}"
+    );
+    assert!(
+        lines[3]["position_m"].is_array(),
+        "the stream goes on: {lines:?}"
+    );
+    assert!(
+        stderr.contains("2 of 4 input line(s) were bad (line 2, 5)"),
+        "{stderr}"
+    );
+    // A clean stream exits zero.
+    let out = sonotwin_stdin(&["fk"], "0,0,0,0,0,0\n0,10,0,0,0,0\n");
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert_eq!(json_lines(&out).len(), 2);
+}
+
+#[test]
+fn fk_of_a_joint_outside_its_limit_fails_naming_joint_value_and_limit() {
+    let out = sonotwin(&["fk", "--deg", "400,0,0,0,0,0"]);
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success(), "{}", text(&out.stdout));
+    assert!(
+        out.stdout.is_empty(),
+        "no pose for it: {}",
+        text(&out.stdout)
+    );
+    assert!(
+        stderr.contains("--deg")
+            && stderr.contains("joint 1")
+            && stderr.contains("400°")
+            && stderr.contains("[-178°, 178°]"),
+        "{stderr}"
+    );
+    let out = sonotwin(&["fk", "--deg", "0,0,0,0,0,-361"]);
+    assert!(
+        text(&out.stderr).contains("joint 6"),
+        "{}",
+        text(&out.stderr)
+    );
+    // At the limit is fine.
+    let out = sonotwin(&["fk", "--deg", "178,-130,135,-178,128,360"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+}
+
+#[test]
+fn ik_refuses_a_seed_outside_the_limits_instead_of_clamping_it() {
+    let out = sonotwin(&[
+        "ik",
+        "--seed-deg",
+        "400,0,0,0,0,0",
+        "--pose",
+        "0.3,0,0.3,3.14159,0,0",
+    ]);
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success(), "{}", text(&out.stdout));
+    assert!(out.stdout.is_empty(), "{}", text(&out.stdout));
+    assert!(
+        stderr.contains("--seed-deg") && stderr.contains("joint 1") && stderr.contains("400°"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn ik_refuses_absurd_poses_as_bad_input_not_unreachable() {
+    let out = sonotwin(&["ik", "--pose", "1e308,0,0,0,0,0"]);
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    assert!(!out.status.success());
+    assert!(
+        !stdout.contains("unreachable") && !stdout.contains("null"),
+        "{stdout}"
+    );
+    assert!(
+        stderr.contains("--pose") && stderr.contains("position x"),
+        "{stderr}"
+    );
+    // Degrees for radians in the rotation vector.
+    let out = sonotwin(&["ik", "--pose", "0.3,0,0.3,180,0,0"]);
+    assert!(
+        text(&out.stderr).contains("full turn"),
+        "{}",
+        text(&out.stderr)
+    );
+    // In a stream: an error line in place, the next line still answered.
+    let fk = sonotwin(&["fk", "--deg", "0,-36.36,-34.35,0,-109.28,-90"]);
+    assert!(fk.status.success(), "{}", text(&fk.stderr));
+    let good = text(&fk.stdout);
+    let out = sonotwin_stdin(&["ik"], &format!("1e308,0,0,0,0,0\n{good}"));
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 2, "{lines:?}");
+    assert_eq!(lines[0]["line"], 1);
+    assert!(lines[0]["error"].as_str().unwrap().contains("position x"));
+    assert!(lines[1]["joints_deg"].is_array(), "{lines:?}");
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("1 of 2 input line(s) were bad"));
+}
+
+#[test]
+fn an_fk_error_line_piped_into_ik_stays_an_error_line() {
+    let fk = sonotwin_stdin(&["fk"], "400,0,0,0,0,0\n0,-36.36,-34.35,0,-109.28,-90\n");
+    assert!(!fk.status.success());
+    let out = sonotwin_stdin(&["ik"], &text(&fk.stdout));
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 2, "{lines:?}");
+    let e = lines[0]["error"].as_str().unwrap();
+    assert!(e.contains("line 1") && e.contains("400°"), "{e}");
+    assert!(lines[1]["joints_deg"].is_array(), "{lines:?}");
+    assert!(!out.status.success());
 }
 
 /// A results file as `sonotwin run` writes it, with no trials (what `compare` reads).

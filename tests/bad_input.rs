@@ -290,3 +290,30 @@ fn compare_of_two_scenarios_of_one_task_notes_the_names() {
         text(&out.stderr)
     );
 }
+
+#[test]
+fn render_numbers_goals_from_one_and_refuses_others_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("img.png");
+    for (goal, expect) in [
+        ("carotid:0", "goal 0 of carotid: expected 1..=2"),
+        ("carotid:9", "goal 9 of carotid: expected 1..=2"),
+        ("thyroid:5", "goal 5 of thyroid: expected 1..=4"),
+    ] {
+        // A subject that does not exist: the goal is refused before the subject is looked for.
+        let out = sonotwin(&[
+            "render",
+            "--subject",
+            "no_such_subject",
+            "--goal",
+            goal,
+            "--out",
+            png.to_str().unwrap(),
+        ]);
+        let stderr = text(&out.stderr);
+        assert!(!out.status.success(), "{goal}");
+        assert!(stderr.contains(expect), "{goal}: {stderr}");
+        assert!(!stderr.contains("18446744073709551615"), "{stderr}");
+        assert!(!png.exists());
+    }
+}

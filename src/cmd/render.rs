@@ -4,7 +4,8 @@
 //! rotation vector in radians (axis times angle), in the phantom frame (default) or in the
 //! arm's `base` frame (`--frame base`, with the phantom placed by `--base-from-phantom` or,
 //! by default, the scenario default placement). `--goal carotid:1` uses the canonical pose
-//! of that goal (1-based, as in the paper) instead of `--probe-pose`. The image is written as
+//! of that goal (numbered 1..=N, as in the paper: carotid 1..=2, thyroid 1..=4; anything else is
+//! refused before any work) instead of `--probe-pose`. The image is written as
 //! an 8-bit grayscale PNG; a JSON line describing what was rendered goes to stdout.
 
 use std::path::PathBuf;
@@ -29,7 +30,8 @@ pub struct RenderArgs {
     /// Probe TCP pose `x,y,z,rx,ry,rz` (m; rotation vector in rad) in the frame `--frame`.
     #[arg(long, allow_hyphen_values = true, conflicts_with = "goal")]
     pub probe_pose: Option<String>,
-    /// Use the canonical pose of a goal instead: `carotid:1`, `carotid:2`, `thyroid:1` .. `thyroid:4`.
+    /// Use the canonical pose of a goal instead: `carotid:1`, `carotid:2`, `thyroid:1` .. `thyroid:4`
+    /// (numbered from 1).
     #[arg(long)]
     pub goal: Option<String>,
     /// Frame of `--probe-pose`.
@@ -79,6 +81,26 @@ fn parse_six(text: &str, what: &str) -> Result<Isometry3<f64>> {
     ))
 }
 
+/// `--goal TASK:K` with K numbered from 1 to the task's goal count, as in the paper, the README
+/// and `--help`; returns the task and the 0-based goal index. Parsed here rather than by
+/// `Task::parse_goal`, whose out-of-range error printed `carotid:0` as goal index
+/// 18446744073709551615 and `carotid:9` as a 0-based index next to a 1-based count.
+fn parse_goal(text: &str) -> Result<(Task, usize)> {
+    let (t, k) = text
+        .split_once(':')
+        .ok_or_else(|| anyhow!("--goal `{text}`: expected TASK:K, e.g. carotid:1 or thyroid:3"))?;
+    let task = Task::parse(t).map_err(|e| anyhow!("--goal `{text}`: {e}"))?;
+    let n = task.goal_count();
+    let k = k.trim();
+    let k: u64 = k
+        .parse()
+        .map_err(|_| anyhow!("--goal `{text}`: `{k}` is not a goal number; expected 1..={n}"))?;
+    if k == 0 || k > n as u64 {
+        bail!("goal {k} of {}: expected 1..={n}", task.name());
+    }
+    Ok((task, k as usize - 1))
+}
+
 /// `x,y,z,rx,ry,rz` of a pose (m, rad).
 pub fn format_pose(p: &Isometry3<f64>) -> [f64; 6] {
     let t = p.translation.vector;
@@ -112,6 +134,13 @@ pub fn run(a: RenderArgs) -> Result<()> {
         }
         return Ok(());
     }
+    // Every argument is checked before any work (loading the subject, building the phantom).
+    let goal_arg = a.goal.as_deref().map(parse_goal).transpose()?;
+    let pose_arg = a
+        .probe_pose
+        .as_deref()
+        .map(|t| parse_six(t, "--probe-pose"))
+        .transpose()?;
     let out = a
         .out
         .clone()
@@ -122,6 +151,10 @@ pub fn run(a: RenderArgs) -> Result<()> {
             a.indentation_mm
         );
     }
+    let base_from_phantom = match &a.base_from_phantom {
+        Some(t) => parse_six(t, "--base-from-phantom")?,
+        None => crate::scenario::Placement::default().base_from_phantom(),
+    };
     let subject = subjects::load(&a.subject).map_err(|e| anyhow!("{e}"))?;
     let motion = match &a.motion {
         Some(p) => {
@@ -141,21 +174,15 @@ pub fn run(a: RenderArgs) -> Result<()> {
         None => ProbeConfig::default(),
     };
     let phantom = Phantom::new(&subject, motion);
-    let base_from_phantom = match &a.base_from_phantom {
-        Some(t) => parse_six(t, "--base-from-phantom")?,
-        None => crate::scenario::Placement::default().base_from_phantom(),
-    };
-    let (pose_phantom, goal) = match (&a.probe_pose, &a.goal) {
-        (Some(t), None) => {
-            let p = parse_six(t, "--probe-pose")?;
+    let (pose_phantom, goal) = match (pose_arg, goal_arg) {
+        (Some(p), None) => {
             let pose = match a.frame {
                 PoseFrame::Phantom => p,
                 PoseFrame::Base => base_from_phantom.inverse() * p,
             };
             (pose, None)
         }
-        (None, Some(g)) => {
-            let (task, k) = Task::parse_goal(g).map_err(|e| anyhow!("--goal {e}"))?;
+        (None, Some((task, k))) => {
             let pose =
                 goals::try_target_pose(&phantom, task, k, a.time_s).map_err(|e| anyhow!("{e}"))?;
             (pose, Some((task, k)))
@@ -217,5 +244,36 @@ mod tests {
         let back = format_pose(&p);
         let again = parse_six(&back.map(|v| v.to_string()).join(","), "p").unwrap();
         assert!((again.translation.vector - p.translation.vector).norm() < 1e-12);
+    }
+
+    #[test]
+    fn goals_are_numbered_from_one_to_the_task_goal_count() {
+        assert_eq!(parse_goal("carotid:1").unwrap(), (Task::Carotid, 0));
+        assert_eq!(parse_goal("thyroid:4").unwrap(), (Task::Thyroid, 3));
+        assert_eq!(parse_goal(" Carotid : 2 ").unwrap(), (Task::Carotid, 1));
+        let e = parse_goal("carotid:9").unwrap_err().to_string();
+        assert_eq!(e, "goal 9 of carotid: expected 1..=2");
+        let e = parse_goal("carotid:0").unwrap_err().to_string();
+        assert_eq!(e, "goal 0 of carotid: expected 1..=2");
+        let e = parse_goal("thyroid:99999999999999999999")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("not a goal number") && e.contains("1..=4"),
+            "{e}"
+        );
+        let e = parse_goal("carotid:-1").unwrap_err().to_string();
+        assert!(
+            e.contains("1..=2") && !e.contains("18446744073709551615"),
+            "{e}"
+        );
+        assert!(parse_goal("carotid")
+            .unwrap_err()
+            .to_string()
+            .contains("TASK:K"));
+        assert!(parse_goal("knee:1")
+            .unwrap_err()
+            .to_string()
+            .contains("carotid"));
     }
 }

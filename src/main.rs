@@ -45,6 +45,15 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
 }
 
+/// Whether log lines on stderr may carry ANSI colour codes: only on a terminal (piped into a file
+/// or another program the codes are garbage in the text), and never with `NO_COLOR` set to a
+/// non-empty value (<https://no-color.org>).
+fn log_colours() -> bool {
+    use std::io::IsTerminal;
+    let no_color = std::env::var_os("NO_COLOR").is_some_and(|v| !v.is_empty());
+    std::io::stderr().is_terminal() && !no_color
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -52,6 +61,7 @@ fn main() -> Result<()> {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(log_colours())
         .init();
     let cli = Cli::parse();
     match cli.command {

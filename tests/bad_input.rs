@@ -317,3 +317,30 @@ fn render_numbers_goals_from_one_and_refuses_others_before_any_work() {
         assert!(!png.exists());
     }
 }
+
+#[test]
+fn log_lines_carry_no_colour_codes_when_stderr_is_piped() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("tiny.toml");
+    std::fs::write(
+        &scenario,
+        "name = \"tiny\"\ntask = \"carotid\"\ntrials = 1\nseed = 11\nsubjects = \"test\"\n\
+         policy = { kind = \"expert\" }\n\n[episode]\nmax_time_s = 0.5\n",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_sonotwin"))
+        .args(["run", scenario.to_str().unwrap(), "--quiet"])
+        .arg("--out")
+        .arg(dir.path().join("r.json"))
+        .env("RUST_LOG", "debug")
+        .env_remove("NO_COLOR")
+        .output()
+        .expect("sonotwin runs");
+    let stderr = text(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("DEBUG"), "the run logs at debug: {stderr}");
+    assert!(
+        !stderr.contains("\x1b["),
+        "colour codes in piped logs: {stderr:?}"
+    );
+}

@@ -2,13 +2,13 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{bail, Result};
 use controllers::episode::NoObserver;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use crate::record::{record_trial, Recording};
-use crate::report::{summarise_goals, summarise_safety, CampaignResults};
+use crate::report::{summarise_goals, summarise_safety, CampaignResults, PartialRun};
 use crate::scenario::Scenario;
 use crate::trial::{run_trial, CampaignContext};
 
@@ -20,6 +20,49 @@ pub struct CampaignOptions {
     pub progress: bool,
     /// Worker threads (0 = one per core).
     pub threads: usize,
+}
+
+/// The most trials one run takes. Each finished trial is kept in memory until the results are
+/// written (a few kB each); beyond this, split the campaign into shards with their own seeds or
+/// trial ranges.
+pub const MAX_TRIALS: u32 = 100_000;
+
+/// Worker threads beyond this many per core only add contention (trials are CPU-bound).
+pub const MAX_THREADS_PER_CORE: usize = 4;
+
+impl CampaignOptions {
+    /// Refuses trial and thread counts that cannot end well, before any work starts.
+    pub fn validate(&self) -> Result<()> {
+        validate_trials("--trials", self.trials)?;
+        validate_threads(self.threads)
+    }
+}
+
+/// `what` (a flag or a field) = `trials` must be in `1..=MAX_TRIALS`.
+pub fn validate_trials(what: &str, trials: u32) -> Result<()> {
+    if trials == 0 {
+        bail!("{what} = 0: expected at least 1 trial");
+    }
+    if trials > MAX_TRIALS {
+        bail!(
+            "{what} = {trials}: expected at most {MAX_TRIALS} trials in one run (results are \
+             kept in memory until written); split larger campaigns into runs with other seeds"
+        );
+    }
+    Ok(())
+}
+
+/// `--threads` must be 0 (one per core) or at most [`MAX_THREADS_PER_CORE`] per core.
+pub fn validate_threads(threads: usize) -> Result<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let max = (cores * MAX_THREADS_PER_CORE).max(8);
+    if threads > max {
+        bail!(
+            "--threads = {threads}: expected 0 (one per core) or 1..={max} on this machine \
+             ({cores} cores); more threads than that only contend for the cores"
+        );
+    }
+    Ok(())
 }
 
 /// Runs every trial and summarises. Trials are independent and seeded by index, so the results
@@ -35,7 +78,9 @@ pub fn run_campaign_recorded(
     opts: &CampaignOptions,
     recording: Option<&Recording>,
 ) -> Result<CampaignResults> {
+    opts.validate()?;
     let ctx = CampaignContext::new(scenario)?;
+    crate::interrupt::install();
     let bar = if opts.progress {
         let b = ProgressBar::new(u64::from(opts.trials));
         b.set_style(
@@ -53,28 +98,38 @@ pub fn run_campaign_recorded(
         .num_threads(opts.threads)
         .build()?;
     let started = Instant::now();
-    let runs: Vec<Result<crate::trial::TrialRun>> = pool.install(|| {
+    // A trial that has started runs to its own end (the loop lifts the probe off the skin);
+    // after a Ctrl-C no new trial starts, so the wait is at most one trial per worker.
+    let runs: Vec<Option<Result<crate::trial::TrialRun>>> = pool.install(|| {
         (0..opts.trials)
             .into_par_iter()
             .map(|i| {
+                if crate::interrupt::requested() {
+                    return None;
+                }
                 let r = match recording {
                     Some(rec) => record_trial(rec, &ctx, scenario, i, opts.seed),
                     None => run_trial(&ctx, scenario, i, opts.seed, &mut NoObserver),
                 };
                 bar.inc(1);
-                r
+                Some(r)
             })
             .collect()
     });
     bar.finish_and_clear();
     let wall_time_s = started.elapsed().as_secs_f64();
-    let mut trials = Vec::with_capacity(runs.len());
+    let mut trials = Vec::new();
     let mut sim_time_s = 0.0;
-    for r in runs {
+    for r in runs.into_iter().flatten() {
         let r = r?;
         sim_time_s += r.sim_time_s;
         trials.push(r.record);
     }
+    let partial = (trials.len() < opts.trials as usize).then(|| PartialRun {
+        trials_requested: opts.trials,
+        trials_finished: trials.len() as u32,
+        reason: "interrupted by a signal (Ctrl-C or SIGTERM)".into(),
+    });
     let hard = scenario.safety.force_hard_n;
     Ok(CampaignResults {
         scenario: scenario.name.clone(),
@@ -93,12 +148,19 @@ pub fn run_campaign_recorded(
         trials,
         wall_time_s,
         sim_time_s,
+        partial,
     })
 }
 
 /// Threshold checks for `--check`: every failure, named.
 pub fn check(scenario: &Scenario, r: &CampaignResults) -> Vec<String> {
     let mut failures = Vec::new();
+    if let Some(p) = &r.partial {
+        failures.push(format!(
+            "only {} of {} trials ran ({})",
+            p.trials_finished, p.trials_requested, p.reason
+        ));
+    }
     for (i, min) in scenario.pass.goal_success_min.iter().enumerate() {
         match r.goals.get(i) {
             Some(g) if g.success_rate + 1e-12 < *min => failures.push(format!(
@@ -176,6 +238,7 @@ mod tests {
             trials: Vec::new(),
             wall_time_s: 0.0,
             sim_time_s: 0.0,
+            partial: None,
         }
     }
 

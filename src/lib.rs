@@ -10,6 +10,7 @@ pub mod dataset;
 pub mod faults;
 pub mod interrupt;
 pub mod learned;
+pub mod output;
 pub mod policies;
 pub mod policy_table;
 pub mod record;

@@ -1,7 +1,6 @@
 //! Campaign results: per-trial records, the paper-style cumulative table, the safety table,
-//! atomic JSON output, and comparison of two result files with confidence intervals.
+//! and comparison of two result files with confidence intervals.
 
-use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -117,6 +116,22 @@ pub struct CampaignResults {
     /// Wall and simulated seconds of the whole campaign (not part of the determinism promise).
     pub wall_time_s: f64,
     pub sim_time_s: f64,
+    /// Set when the campaign stopped before every trial ran (Ctrl-C or SIGTERM): `trials` then
+    /// holds only the trials that finished, each exactly as in a complete run. `null` when
+    /// complete.
+    #[serde(default)]
+    pub partial: Option<PartialRun>,
+}
+
+/// Why a campaign's results hold fewer trials than were asked for.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PartialRun {
+    /// Trials asked for (indices `0..trials_requested`).
+    pub trials_requested: u32,
+    /// Trials that finished and are in the results.
+    pub trials_finished: u32,
+    /// What stopped it, e.g. `"interrupted by a signal"`.
+    pub reason: String,
 }
 
 /// Wilson score interval for `k` successes in `n` trials at 95 %.
@@ -307,31 +322,6 @@ pub fn safety_table(r: &CampaignResults) -> String {
         ],
         &rows,
     )
-}
-
-/// Writes JSON atomically: a temporary file in the same folder, then a rename, so a crash never
-/// leaves a half-written results file over a good one.
-pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{file_name}.tmp-{}", std::process::id()));
-    {
-        let mut f = std::fs::File::create(&tmp)
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
-        serde_json::to_writer_pretty(&mut f, value)?;
-        f.write_all(b"\n")?;
-        f.sync_all()?;
-    }
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("cannot move results into {}", path.display()))?;
-    Ok(())
 }
 
 pub fn read_results(path: &Path) -> Result<CampaignResults> {

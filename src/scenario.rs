@@ -95,7 +95,7 @@ pub enum ArmSpec {
 
 /// The policy.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum PolicySpec {
     /// Scripted expert on phantom ground truth (twin only).
     Expert(ExpertConfig),
@@ -396,10 +396,52 @@ pub struct Scenario {
     /// The folder the scenario was read from (for relative paths); not a TOML field.
     #[serde(skip)]
     pub base_dir: PathBuf,
+    /// The file the scenario was read from, for errors found after parsing (subjects, arm,
+    /// checkpoints); not a TOML field.
+    #[serde(skip)]
+    pub source: Option<PathBuf>,
 }
 
 fn default_trials() -> u32 {
     20
+}
+
+/// A TOML error as the user needs it. An unknown key inside a table that serde buffers (the
+/// `kind`-tagged `[policy]`, `[arm]`) is reported by the toml crate at the table's header; point
+/// at the key's own line instead, so the typo is found where it is.
+pub fn parse_error(text: &str, e: &toml::de::Error) -> anyhow::Error {
+    let located = (|| {
+        let span = e.span()?;
+        let field = e
+            .message()
+            .strip_prefix("unknown field `")?
+            .split('`')
+            .next()?;
+        let region = text.get(span.clone())?;
+        let mut offset = span.start;
+        for line in region.split_inclusive('\n') {
+            let trimmed = line.trim_start();
+            let is_key = trimmed
+                .strip_prefix(field)
+                .is_some_and(|rest| rest.trim_start().starts_with('='));
+            if is_key {
+                let line_no = text[..offset].matches('\n').count() + 1;
+                let column = line.len() - trimmed.len() + 1;
+                // The toml crate's own layout: a gutter as wide as the line number, a caret run.
+                let gutter = " ".repeat(line_no.to_string().len());
+                let carets = "^".repeat(field.len());
+                let pad = " ".repeat(column - 1);
+                return Some(anyhow::anyhow!(
+                    "TOML parse error at line {line_no}, column {column}\n{gutter} |\n{line_no} | {}\n{gutter} | {pad}{carets}\n{}",
+                    line.trim_end(),
+                    e.message().trim_end()
+                ));
+            }
+            offset += line.len();
+        }
+        None
+    })();
+    located.unwrap_or_else(|| anyhow::anyhow!("{e}"))
 }
 
 impl Scenario {
@@ -410,20 +452,27 @@ impl Scenario {
         let mut s =
             Self::parse(&text).with_context(|| format!("in scenario file {}", path.display()))?;
         s.base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        s.source = Some(path.to_path_buf());
         Ok(s)
+    }
+
+    /// Where the scenario came from, for error context: "scenario file X" or "scenario `name`".
+    pub fn origin(&self) -> String {
+        match &self.source {
+            Some(p) => format!("in scenario file {}", p.display()),
+            None => format!("in scenario `{}`", self.name),
+        }
     }
 
     /// Parses and validates scenario text.
     pub fn parse(text: &str) -> Result<Scenario> {
-        let s: Scenario = toml::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let s: Scenario = toml::from_str(text).map_err(|e| parse_error(text, &e))?;
         s.validate()?;
         Ok(s)
     }
 
     pub fn validate(&self) -> Result<()> {
-        if self.trials == 0 {
-            bail!("field `trials`: expected at least 1");
-        }
+        crate::campaign::validate_trials("field `trials`", self.trials)?;
         self.twin
             .validate()
             .map_err(|e| anyhow::anyhow!("[twin]: {e}"))?;
@@ -557,6 +606,57 @@ mod tests {
     use super::*;
 
     const MINIMAL: &str = "name = \"t\"\ntask = \"carotid\"\nseed = 1\n";
+
+    #[test]
+    fn every_shipped_scenario_and_suite_parses() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).expect("scenarios/") {
+            let path = entry.expect("entry").path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let text = std::fs::read_to_string(&path).expect("read");
+                if crate::suite::is_suite(&text) {
+                    crate::suite::Suite::load(&path)
+                        .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                } else {
+                    Scenario::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                }
+                n += 1;
+            }
+        }
+        assert!(n >= 10, "only {n} scenario files found");
+    }
+
+    #[test]
+    fn an_unknown_key_in_a_tagged_table_is_reported_at_its_own_line() {
+        for policy in [
+            "kind = \"random\"\nstop_probability = 0.1",
+            "kind = \"expert\"",
+        ] {
+            let text = format!("{MINIMAL}[policy]\n{policy}\n  bogus = 3\n[safety]\n");
+            let e = format!("{:#}", Scenario::parse(&text).expect_err("unknown key"));
+            let line = text
+                .lines()
+                .position(|l| l.contains("bogus"))
+                .expect("line")
+                + 1;
+            assert!(
+                e.contains(&format!("line {line}, column 3")),
+                "{e} (expected line {line})"
+            );
+            assert!(e.contains("unknown field `bogus`"), "{e}");
+        }
+    }
+
+    #[test]
+    fn no_decisions_or_too_many_trials_are_refused() {
+        let e = Scenario::parse(&format!("{MINIMAL}[episode]\nmax_steps = 0\n"))
+            .expect_err("max_steps = 0");
+        assert!(format!("{e:#}").contains("episode.max_steps = 0"), "{e:#}");
+        let e = Scenario::parse(&MINIMAL.replace("seed = 1", "seed = 1\ntrials = 1000000000"))
+            .expect_err("a billion trials");
+        assert!(format!("{e:#}").contains("at most 100000"), "{e:#}");
+    }
 
     #[test]
     fn minimal_scenario_gets_defaults() {

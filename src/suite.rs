@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use controllers::safety::Rule;
 
 use crate::campaign::CampaignOptions;
-use crate::report::CampaignResults;
+use crate::report::{CampaignResults, PartialRun};
 use crate::scenario::Scenario;
 
 /// Settings of a suite as a whole.
@@ -121,19 +121,29 @@ fn load_member(member: toml::Value, base: &Path) -> Result<(Scenario, PathBuf)> 
         .validate()
         .with_context(|| format!("scenario {} with the member's overrides", file.display()))?;
     scenario.base_dir = file.parent().map(Path::to_path_buf).unwrap_or_default();
+    scenario.source = Some(file.clone());
     Ok((scenario, file))
 }
 
-/// Merges `over` into `into`: tables key by key (recursively), anything else replaced.
+/// Merges `over` into `into`: tables key by key (recursively), anything else replaced. A table
+/// tagged with another `kind` or `driver` (`[member.policy] kind = "random"` over an expert) is
+/// replaced whole: the old kind's keys mean nothing to the new one.
 fn merge(into: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
         match (into.get_mut(&k), v) {
-            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) if !retagged(a, &b) => merge(a, b),
             (_, v) => {
                 into.insert(k, v);
             }
         }
     }
+}
+
+/// Whether `over` sets a tag (`kind`, `driver`) that differs from `into`'s.
+fn retagged(into: &toml::Table, over: &toml::Table) -> bool {
+    ["kind", "driver"]
+        .iter()
+        .any(|tag| over.get(*tag).is_some_and(|t| into.get(*tag) != Some(t)))
 }
 
 /// What a suite run produced: every member's campaign, in the suite's order.
@@ -142,6 +152,10 @@ pub struct SuiteResults {
     pub suite: String,
     pub members: Vec<CampaignResults>,
     pub wall_time_s: f64,
+    /// Set when the suite was interrupted: `members` then holds the members that ran (the last
+    /// one possibly partial itself). `null` when complete.
+    #[serde(default)]
+    pub partial: Option<PartialRun>,
 }
 
 impl SuiteResults {
@@ -157,10 +171,25 @@ pub fn run_suite(
     opts: &CampaignOptions,
 ) -> Result<SuiteResults> {
     let started = std::time::Instant::now();
+    let counts: Vec<u32> = suite
+        .members
+        .iter()
+        .map(|m| trials.unwrap_or(m.trials))
+        .collect();
+    let total: u64 = counts.iter().map(|&n| u64::from(n)).sum();
+    if total > u64::from(crate::campaign::MAX_TRIALS) {
+        bail!(
+            "the suite's members ask for {total} trials: expected at most {} in one run",
+            crate::campaign::MAX_TRIALS
+        );
+    }
     let mut members = Vec::with_capacity(suite.members.len());
     for (i, m) in suite.members.iter().enumerate() {
+        if crate::interrupt::requested() {
+            break;
+        }
         let o = CampaignOptions {
-            trials: trials.unwrap_or(m.trials),
+            trials: counts[i],
             seed: m.seed,
             ..opts.clone()
         };
@@ -169,16 +198,33 @@ pub fn run_suite(
             .with_context(|| format!("suite member `{}`", m.name))?;
         members.push(r);
     }
+    let finished: usize = members.iter().map(|m| m.trials.len()).sum();
+    let partial = (finished as u64) < total;
     Ok(SuiteResults {
         suite: suite.name.clone(),
-        members,
         wall_time_s: started.elapsed().as_secs_f64(),
+        partial: partial.then(|| PartialRun {
+            trials_requested: total as u32,
+            trials_finished: finished as u32,
+            reason: format!(
+                "interrupted by a signal (Ctrl-C or SIGTERM) after {} of {} members",
+                members.len(),
+                suite.members.len()
+            ),
+        }),
+        members,
     })
 }
 
 /// `--check` of a suite: every member's thresholds, named by member, and the suite's own.
 pub fn check_suite(suite: &Suite, r: &SuiteResults) -> Vec<String> {
     let mut failures = Vec::new();
+    if let Some(p) = &r.partial {
+        failures.push(format!(
+            "only {} of {} trials ran ({})",
+            p.trials_finished, p.trials_requested, p.reason
+        ));
+    }
     for (m, res) in suite.members.iter().zip(&r.members) {
         failures.extend(
             crate::campaign::check(m, res)
@@ -343,6 +389,34 @@ kind = "random"
         assert_eq!(
             s.members[0].start.rz_deg,
             crate::scenario::StartDistribution::default().rz_deg
+        );
+    }
+
+    #[test]
+    fn a_member_policy_of_another_kind_replaces_the_table_but_keys_of_its_own_are_checked() {
+        let base = format!("{BASE}[policy]\nkind = \"expert\"\nerror_rate = 0.1\n");
+        let d = dir_with(&[("base.toml", &base)]);
+        let member = |policy: &str| {
+            format!(
+                "name = \"s\"\n[[member]]\nscenario = \"base.toml\"\n[member.policy]\n{policy}\n"
+            )
+        };
+        let s = Suite::parse(
+            &member("kind = \"random\"\nstop_probability = 0.2"),
+            d.path(),
+        )
+        .expect("the expert's error_rate does not leak into the random policy");
+        assert_eq!(
+            s.members[0].policy,
+            crate::scenario::PolicySpec::Random {
+                stop_probability: 0.2
+            }
+        );
+        let e = Suite::parse(&member("kind = \"random\"\nerror_rate = 0.2"), d.path())
+            .expect_err("a random policy has no error_rate");
+        assert!(
+            format!("{e:#}").contains("unknown field `error_rate`"),
+            "{e:#}"
         );
     }
 

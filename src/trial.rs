@@ -60,9 +60,18 @@ impl CampaignContext {
         )
     }
 
+    /// Loads what every trial shares; errors name the scenario file.
     pub fn new(scenario: &Scenario) -> Result<Self> {
-        if scenario.arm != ArmSpec::Twin {
-            bail!("arm = {:?}: campaigns run on the twin; the RealMan driver runs one trial at a time (`sonotwin run` with driver support arrives with the drivers' wiring)", scenario.arm);
+        Self::load(scenario).with_context(|| scenario.origin())
+    }
+
+    fn load(scenario: &Scenario) -> Result<Self> {
+        if let ArmSpec::Realman { addr } = &scenario.arm {
+            bail!(
+                "[arm] driver = \"realman\" (addr = \"{addr}\"): campaigns run on the twin \
+                 (driver = \"twin\"); the RealMan driver is reached through `sonotwin serve-rm65` \
+                 and the driver tests, not yet from a scenario"
+            );
         }
         let model = Arc::new(KinematicModel::rm65b().context("loading the RM65-B model")?);
         let calibration = scenario.load_calibration()?;

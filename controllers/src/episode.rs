@@ -89,6 +89,9 @@ impl EpisodeConfig {
                 self.policy_rate_hz
             ));
         }
+        if self.max_steps == 0 {
+            return Err("episode.max_steps = 0: expected at least 1 decision".into());
+        }
         if self.context_frames == 0 || self.context_frames > 64 {
             return Err(format!(
                 "episode.context_frames = {}: expected 1..=64",

@@ -1,9 +1,8 @@
 //! `sonotwin calibrate`: fit the action-primitive calibration and save it.
 
-use std::io::Write;
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 use crate::calibrate::{fit_calibration, SweepConfig};
 use crate::scenario::Scenario;
@@ -24,6 +23,11 @@ pub struct CalibrateArgs {
 }
 
 pub fn run(a: CalibrateArgs) -> Result<()> {
+    let out = a
+        .out
+        .as_deref()
+        .map(|p| crate::output::OutputPath::check("--out", p))
+        .transpose()?;
     let scenarios = a
         .scenarios
         .iter()
@@ -46,15 +50,13 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
         a.scenarios.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
     );
     text.push_str(&toml::to_string(&cal)?);
-    match &a.out {
-        Some(path) => {
-            let tmp = path.with_extension("toml.tmp");
-            std::fs::File::create(&tmp)
-                .and_then(|mut f| f.write_all(text.as_bytes()))
-                .with_context(|| format!("cannot write {}", tmp.display()))?;
-            std::fs::rename(&tmp, path)
-                .with_context(|| format!("cannot write {}", path.display()))?;
-            println!("calibration from {n} motions written to {}", path.display());
+    match &out {
+        Some(out) => {
+            out.write_bytes(text.as_bytes())?;
+            println!(
+                "calibration from {n} motions written to {}",
+                out.path().display()
+            );
         }
         None => print!("{text}"),
     }

@@ -10,7 +10,7 @@ use worldmodel::eval_wm::{evaluate_wm, WmEvalConfig};
 use worldmodel::world_model::WorldModel;
 
 use super::train::{bar, load_dataset, set_threads};
-use crate::report::write_json_atomic;
+use crate::output::OutputPath;
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
@@ -99,6 +99,11 @@ pub fn run(a: EvalArgs) -> Result<()> {
 }
 
 fn wm(a: EvalWmArgs) -> Result<()> {
+    let out = a
+        .out
+        .as_deref()
+        .map(|p| OutputPath::check("--out", p))
+        .transpose()?;
     set_threads(a.torch_threads);
     let data = load_dataset(&a.data)?;
     let model = WorldModel::load(&a.model, worldmodel::default_device())
@@ -140,9 +145,9 @@ fn wm(a: EvalWmArgs) -> Result<()> {
         sampler
     );
     print!("{}", report.table());
-    if let Some(out) = &a.out {
-        write_json_atomic(out, &report)?;
-        println!("wrote {}", out.display());
+    if let Some(out) = &out {
+        out.write_json(&report)?;
+        println!("wrote {}", out.path().display());
     }
     Ok(())
 }
@@ -156,6 +161,11 @@ struct PolicyRow {
 }
 
 fn policy(a: EvalPolicyArgs) -> Result<()> {
+    let out = a
+        .out
+        .as_deref()
+        .map(|p| OutputPath::check("--out", p))
+        .transpose()?;
     set_threads(a.torch_threads);
     let group = super::train_policy::task_group(&a.task)?;
     let data = load_dataset(&a.data)?;
@@ -197,9 +207,9 @@ fn policy(a: EvalPolicyArgs) -> Result<()> {
             metrics: m,
         });
     }
-    if let Some(out) = &a.out {
-        write_json_atomic(out, &rows)?;
-        println!("wrote {}", out.display());
+    if let Some(out) = &out {
+        out.write_json(&rows)?;
+        println!("wrote {}", out.path().display());
     }
     Ok(())
 }

@@ -5,9 +5,10 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 
 use crate::campaign::{check, run_campaign_recorded, CampaignOptions};
+use crate::output::OutputPath;
 use crate::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
 use crate::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
-use crate::report::{safety_table, success_table, write_json_atomic};
+use crate::report::{safety_table, success_table};
 use crate::scenario::Scenario;
 
 #[derive(clap::Args)]
@@ -83,9 +84,12 @@ pub fn run(a: RunArgs) -> Result<()> {
         progress: !a.quiet,
         threads: a.threads,
     };
-    if opts.trials == 0 {
-        bail!("--trials: expected at least 1");
-    }
+    opts.validate()?;
+    // Every output is checked before the first trial, so a bad path costs no campaign.
+    let [out, record] = crate::output::check_all([
+        ("--out", a.out.as_deref()),
+        ("--record", a.record.as_deref()),
+    ])?;
     if !a.with.is_empty() && !a.baselines {
         bail!("--with adds rows to the --baselines table; pass --baselines too");
     }
@@ -98,10 +102,10 @@ pub fn run(a: RunArgs) -> Result<()> {
             .iter()
             .map(|p| same_trials(&scenario, p))
             .collect::<Result<Vec<_>>>()?;
-        return run_with_baselines(&scenario, &others, &opts, a.out.as_deref());
+        return run_with_baselines(&scenario, &others, &opts, out.as_ref());
     }
     let targets = RecordTargets {
-        file: a.record.clone(),
+        file: record.map(|r| r.path().to_path_buf()),
         spawn: a.spawn,
         connect: a.connect.clone(),
     };
@@ -152,12 +156,27 @@ pub fn run(a: RunArgs) -> Result<()> {
         results.wall_time_s,
         results.sim_time_s / results.wall_time_s.max(1e-9)
     );
-    if let Some(out) = &a.out {
-        write_json_atomic(out, &results)?;
-        println!("results: {}", out.display());
+    if let Some(out) = &out {
+        out.write_json(&results)?;
+        println!("results: {}", out.path().display());
     }
+    interrupted(results.partial.as_ref())?;
     if a.check {
         report_check(&check(&scenario, &results))?;
+    }
+    Ok(())
+}
+
+/// After an interrupted campaign has written what finished: say so and exit non-zero.
+fn interrupted(partial: Option<&crate::report::PartialRun>) -> Result<()> {
+    if let Some(p) = partial {
+        bail!(
+            "{}: {} of {} trials finished; the tables and any --out file hold only those \
+             (marked \"partial\" in the JSON)",
+            p.reason,
+            p.trials_finished,
+            p.trials_requested
+        );
     }
     Ok(())
 }
@@ -204,7 +223,7 @@ fn run_with_baselines(
     scenario: &Scenario,
     others: &[Scenario],
     opts: &CampaignOptions,
-    out: Option<&std::path::Path>,
+    out: Option<&OutputPath>,
 ) -> Result<()> {
     let mut runs: Vec<(Scenario, bool)> = Vec::new();
     for spec in std::iter::once(scenario.policy.clone()).chain(baseline_specs(scenario)) {
@@ -213,10 +232,17 @@ fn run_with_baselines(
         runs.push((s, false));
     }
     runs.extend(others.iter().cloned().map(|s| (s, true)));
-    let mut rows = Vec::new();
-    for (s, other) in runs {
+    for (s, _) in &runs {
         s.validate()?;
+    }
+    let mut rows = Vec::new();
+    let mut partial = None;
+    for (s, other) in runs {
+        if crate::interrupt::requested() {
+            break;
+        }
         let results = crate::campaign::run_campaign(&s, opts)?;
+        partial = partial.or(results.partial.clone());
         rows.push(PolicyRow {
             policy: if other {
                 format!("{} ({})", s.policy.label(), s.name)
@@ -241,10 +267,10 @@ fn run_with_baselines(
         opts.trials
     );
     if let Some(out) = out {
-        write_json_atomic(out, &rows)?;
-        println!("results: {}", out.display());
+        out.write_json(&rows)?;
+        println!("results: {}", out.path().display());
     }
-    Ok(())
+    interrupted(partial.as_ref())
 }
 
 /// `sonotwin run SUITE`: every member's campaign, one table, one verdict.
@@ -262,9 +288,15 @@ fn run_suite(a: RunArgs) -> Result<()> {
             a.scenario.display()
         );
     }
-    if a.trials == Some(0) {
-        bail!("--trials: expected at least 1");
+    if let Some(n) = a.trials {
+        crate::campaign::validate_trials("--trials", n)?;
     }
+    crate::campaign::validate_threads(a.threads)?;
+    let out = a
+        .out
+        .as_deref()
+        .map(|p| OutputPath::check("--out", p))
+        .transpose()?;
     let opts = CampaignOptions {
         trials: 0,
         seed: 0,
@@ -279,10 +311,11 @@ fn run_suite(a: RunArgs) -> Result<()> {
         results.trials(),
         results.wall_time_s
     );
-    if let Some(out) = &a.out {
-        write_json_atomic(out, &results)?;
-        println!("results: {}", out.display());
+    if let Some(out) = &out {
+        out.write_json(&results)?;
+        println!("results: {}", out.path().display());
     }
+    interrupted(results.partial.as_ref())?;
     if a.check {
         report_check(&crate::suite::check_suite(&suite, &results))?;
     }

@@ -265,6 +265,11 @@ pub struct EvalVisualArgs {
 }
 
 pub fn eval_visual(a: EvalVisualArgs) -> Result<()> {
+    let out = a
+        .out
+        .as_deref()
+        .map(|p| crate::output::OutputPath::check("--out", p))
+        .transpose()?;
     tch::set_num_threads(a.torch_threads.max(1));
     let data = load_all(&a.data)?;
     let refs: Vec<&VisualDataset> = data.iter().collect();
@@ -278,12 +283,12 @@ pub fn eval_visual(a: EvalVisualArgs) -> Result<()> {
         ));
     }
     print!("{}", metrics_table(&rows));
-    if let Some(out) = &a.out {
+    if let Some(out) = &out {
         let json: Vec<serde_json::Value> = rows
             .iter()
             .map(|(n, m)| serde_json::json!({ "model": n, "metrics": m }))
             .collect();
-        crate::report::write_json_atomic(out, &json)?;
+        out.write_json(&json)?;
     }
     Ok(())
 }

@@ -236,3 +236,32 @@ fn ctrl_c_keeps_the_trials_that_finished_marked_partial() {
         );
     }
 }
+
+#[test]
+fn errors_found_after_parsing_name_the_scenario_file_in_plain_words() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let write = |name: &str, extra: &str| {
+        let p = dir.path().join(name);
+        std::fs::write(
+            &p,
+            format!("name = \"x\"\ntask = \"carotid\"\nseed = 1\n{extra}"),
+        )
+        .expect("write");
+        p
+    };
+    let p = write("nobody.toml", "subjects = [\"nobody\"]\n");
+    let out = sonotwin(&["run", p.to_str().expect("utf-8"), "--quiet"]);
+    refused_before_any_trial(&out, "nobody.toml");
+    assert!(text(&out.stderr).contains("unknown subject `nobody`"));
+    let p = write(
+        "arm.toml",
+        "[arm]\ndriver = \"realman\"\naddr = \"127.0.0.1:8080\"\n",
+    );
+    let out = sonotwin(&["run", p.to_str().expect("utf-8"), "--quiet"]);
+    refused_before_any_trial(&out, "arm.toml");
+    let stderr = text(&out.stderr);
+    assert!(
+        stderr.contains("driver = \"realman\"") && !stderr.contains("Realman {"),
+        "no Rust debug output: {stderr}"
+    );
+}

@@ -35,6 +35,13 @@ pub enum PhantomError {
         index: usize,
         count: usize,
     },
+    /// A user-facing goal number (1-based, `carotid:2`) outside the task's goals.
+    #[error("goal {number} of {task}: expected 1..={count}")]
+    BadGoalNumber {
+        task: String,
+        number: u64,
+        count: usize,
+    },
     /// A renderer or contact configuration value is unusable.
     #[error("{what}: {message}")]
     Config { what: String, message: String },

@@ -94,18 +94,20 @@ impl Task {
             message: format!("`{text}`: expected TASK:K, e.g. carotid:1 or thyroid:3"),
         })?;
         let task = Task::parse(t)?;
-        let k: usize = k.trim().parse().map_err(|_| PhantomError::Config {
+        let count = task.goal_count();
+        let k = k.trim();
+        let number: u64 = k.parse().map_err(|_| PhantomError::Config {
             what: "goal".into(),
-            message: format!("`{k}`: the goal number must be a positive integer"),
+            message: format!("`{k}` is not a goal number; expected 1..={count}"),
         })?;
-        if k == 0 || k > task.goal_count() {
-            return Err(PhantomError::BadGoal {
+        if number == 0 || number > count as u64 {
+            return Err(PhantomError::BadGoalNumber {
                 task: task.name().into(),
-                index: k.wrapping_sub(1),
-                count: task.goal_count(),
+                number,
+                count,
             });
         }
-        Ok((task, k - 1))
+        Ok((task, number as usize - 1))
     }
 }
 

@@ -219,10 +219,18 @@ fn task_names_and_parsing() {
     assert_eq!(Task::Thyroid.goal_count(), 4);
     assert_eq!(Task::Thyroid.goal_names()[1], "cranial_until_disappears");
     assert_eq!(Task::parse_goal("thyroid:3").unwrap(), (Task::Thyroid, 2));
-    assert!(Task::parse_goal("carotid:3")
+    // Goals are numbered 1..=N for people; 0, N + 1 and overflowing numbers say so.
+    for bad in ["carotid:3", "carotid:0"] {
+        let e = Task::parse_goal(bad).unwrap_err().to_string();
+        assert!(e.ends_with("of carotid: expected 1..=2"), "{e}");
+    }
+    let e = Task::parse_goal("thyroid:99999999999999999999")
         .unwrap_err()
-        .to_string()
-        .contains("2 goals"));
+        .to_string();
+    assert!(
+        e.contains("not a goal number") && e.contains("1..=4"),
+        "{e}"
+    );
     assert!(Task::parse_goal("liver:1").is_err());
     assert!(Task::parse_goal("carotid").is_err());
     let t: Task = toml::from_str::<toml::Value>("t = \"thyroid\"").unwrap()["t"]

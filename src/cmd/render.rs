@@ -82,23 +82,12 @@ fn parse_six(text: &str, what: &str) -> Result<Isometry3<f64>> {
 }
 
 /// `--goal TASK:K` with K numbered from 1 to the task's goal count, as in the paper, the README
-/// and `--help`; returns the task and the 0-based goal index. Parsed here rather than by
-/// `Task::parse_goal`, whose out-of-range error printed `carotid:0` as goal index
-/// 18446744073709551615 and `carotid:9` as a 0-based index next to a 1-based count.
+/// and `--help`; returns the task and the 0-based goal index.
 fn parse_goal(text: &str) -> Result<(Task, usize)> {
-    let (t, k) = text
-        .split_once(':')
-        .ok_or_else(|| anyhow!("--goal `{text}`: expected TASK:K, e.g. carotid:1 or thyroid:3"))?;
-    let task = Task::parse(t).map_err(|e| anyhow!("--goal `{text}`: {e}"))?;
-    let n = task.goal_count();
-    let k = k.trim();
-    let k: u64 = k
-        .parse()
-        .map_err(|_| anyhow!("--goal `{text}`: `{k}` is not a goal number; expected 1..={n}"))?;
-    if k == 0 || k > n as u64 {
-        bail!("goal {k} of {}: expected 1..={n}", task.name());
-    }
-    Ok((task, k as usize - 1))
+    Task::parse_goal(text).map_err(|e| match e {
+        phantoms::PhantomError::BadGoalNumber { .. } => anyhow!("{e}"),
+        other => anyhow!("--goal `{text}`: {other}"),
+    })
 }
 
 /// `x,y,z,rx,ry,rz` of a pose (m, rad).

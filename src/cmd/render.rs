@@ -97,22 +97,16 @@ pub fn format_pose(p: &Isometry3<f64>) -> [f64; 6] {
     [t.x, t.y, t.z, r.x, r.y, r.z]
 }
 
-pub fn write_png(path: &std::path::Path, img: &GrayImage) -> Result<()> {
-    let file = std::fs::File::create(path)
-        .with_context(|| format!("{}: cannot create", path.display()))?;
-    let mut enc = png::Encoder::new(
-        std::io::BufWriter::new(file),
-        img.width as u32,
-        img.height as u32,
-    );
+/// The image as an 8-bit greyscale PNG file's bytes.
+pub fn encode_png(img: &GrayImage) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let mut enc = png::Encoder::new(&mut bytes, img.width as u32, img.height as u32);
     enc.set_color(png::ColorType::Grayscale);
     enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc
-        .write_header()
-        .with_context(|| format!("{}: PNG header", path.display()))?;
-    w.write_image_data(&img.pixels)
-        .with_context(|| format!("{}: PNG data", path.display()))?;
-    Ok(())
+    let mut w = enc.write_header().context("PNG header")?;
+    w.write_image_data(&img.pixels).context("PNG data")?;
+    w.finish().context("PNG end")?;
+    Ok(bytes)
 }
 
 pub fn run(a: RenderArgs) -> Result<()> {
@@ -132,8 +126,9 @@ pub fn run(a: RenderArgs) -> Result<()> {
         .transpose()?;
     let out = a
         .out
-        .clone()
+        .as_deref()
         .ok_or_else(|| anyhow!("--out image.png is required"))?;
+    let out = crate::output::OutputPath::check("--out", out)?;
     if !a.indentation_mm.is_finite() || !(-5.0..=20.0).contains(&a.indentation_mm) {
         bail!(
             "--indentation-mm {}: expected a value in [-5, 20] mm",
@@ -182,9 +177,9 @@ pub fn run(a: RenderArgs) -> Result<()> {
     let indentation_m = a.indentation_mm * 1e-3;
     let mut renderer = BModeRenderer::new(probe).map_err(|e| anyhow!("{e}"))?;
     let img = renderer.render(&phantom, &pose_phantom, indentation_m, a.time_s);
-    write_png(&out, &img)?;
+    out.write_bytes(&encode_png(&img)?)?;
     let mut report = serde_json::json!({
-        "out": out.display().to_string(),
+        "out": out.path().display().to_string(),
         "subject": subject.name,
         "width": img.width,
         "height": img.height,

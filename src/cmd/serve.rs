@@ -2,13 +2,17 @@
 //!
 //! Anything that drives a real RM65 over JSON/TCP (the vendor SDK, `sonotwin run` with
 //! `arm = { driver = "realman", addr = ... }`) can drive the twin through this, in real time.
-//! It binds loopback unless `--addr` says otherwise, serves one client at a time, and can inject
-//! faults for safety tests. `--bench-client` measures the driver's streaming period and jitter
-//! on loopback instead of serving.
+//! It binds loopback unless `--addr` says otherwise, serves one client at a time (a second one is
+//! told `busy`), drops a client silent for `--idle-timeout-s`, and can inject faults for safety
+//! tests. Ctrl-C or SIGTERM stops it cleanly: no new clients, the client's connection closed with
+//! a `shutdown` notice, the summary printed and the `--report` written (marked
+//! `"stopped_by": "signal"`); a second signal quits at once without a report.
+//! `--bench-client` measures the driver's streaming period and jitter on loopback instead of
+//! serving.
 
 use std::io::Write;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -58,7 +62,12 @@ pub struct ServeArgs {
     /// Stop serving when the first client disconnects.
     #[arg(long)]
     pub exit_after_session: bool,
-    /// Write a JSON report on exit: server counters, what was served, the arm's final state.
+    /// Drop a client that sends nothing for this many seconds, so a crashed or forgotten client
+    /// does not hold the only client slot; 0: no bound (it holds the slot until it disconnects).
+    #[arg(long, default_value_t = server::DEFAULT_IDLE_TIMEOUT_S)]
+    pub idle_timeout_s: f64,
+    /// Write a JSON report on exit (also on Ctrl-C / SIGTERM): server counters, what was served,
+    /// the arm's final state, why serving stopped. Checked before serving, written atomically.
     #[arg(long)]
     pub report: Option<PathBuf>,
 
@@ -226,11 +235,26 @@ fn make_backend(kind: BackendKind, seed: u64) -> Result<Box<dyn ControllerBacken
     }
 }
 
+/// Why serving stopped (the report's `stopped_by`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+enum StopReason {
+    /// SIGINT (Ctrl-C) or SIGTERM.
+    Signal,
+    /// `--duration-s` ran out.
+    Duration,
+    /// `--exit-after-session`: the first client's session ended.
+    SessionEnded,
+}
+
 /// What `--report` writes.
 #[derive(Serialize)]
 struct Report {
     addr: String,
     backend: String,
+    stopped_by: StopReason,
+    /// The bound on a silent client, seconds (`None`: no bound).
+    idle_timeout_s: Option<f64>,
     stats: ServerStats,
     served: TapRecord,
     /// The arm after the server stopped (read directly from the backend).
@@ -253,16 +277,30 @@ pub fn run(a: ServeArgs) -> Result<()> {
     faults
         .validate()
         .map_err(|e| anyhow::anyhow!("fault flags: {e}"))?;
+    if !(a.idle_timeout_s.is_finite() && a.idle_timeout_s >= 0.0) {
+        bail!(
+            "--idle-timeout-s {}: expected seconds >= 0 (0: no bound)",
+            a.idle_timeout_s
+        );
+    }
+    // A report that cannot be written is found now, not after the session it was to record.
+    if let Some(path) = &a.report {
+        check_report_path(path)?;
+    }
     if a.bench_client {
         return bench_client(&a);
     }
     let config = ServerConfig {
         addr: a.addr,
         time_scale: a.time_scale,
+        idle_timeout_s: (a.idle_timeout_s > 0.0).then_some(a.idle_timeout_s),
         faults,
         ..ServerConfig::default()
     };
     config.validate()?;
+    // Before the address is printed: a script that signals as soon as it reads it must find
+    // the handler in place (without it, the signal kills the process and the report is lost).
+    crate::interrupt::install();
     let tap: Tap = Arc::new(Mutex::new(TapRecord::default()));
     let mut backend = TappedBackend::new(make_backend(a.backend, a.seed)?, tap.clone());
     let listener = server::bind(config.addr)?;
@@ -273,37 +311,55 @@ pub fn run(a: ServeArgs) -> Result<()> {
 
     let shutdown = Arc::new(AtomicBool::new(false));
     let stats = Arc::new(Mutex::new(ServerStats::default()));
+    // The server loop checks `shutdown` every pass (at most ~50 ms apart: its longest wait for
+    // input); this thread turns the stop conditions into it every 10 ms.
     let watcher = {
         let shutdown = shutdown.clone();
         let stats = stats.clone();
         let duration = a.duration_s;
         let exit_after_session = a.exit_after_session;
-        std::thread::spawn(move || {
+        std::thread::spawn(move || -> StopReason {
             let start = Instant::now();
-            while !shutdown.load(Ordering::SeqCst) {
+            loop {
                 std::thread::sleep(Duration::from_millis(10));
-                if duration.is_some_and(|d| start.elapsed().as_secs_f64() >= d) {
-                    shutdown.store(true, Ordering::SeqCst);
-                }
-                if exit_after_session
+                let reason = if crate::interrupt::requested() {
+                    Some(StopReason::Signal)
+                } else if duration.is_some_and(|d| start.elapsed().as_secs_f64() >= d) {
+                    Some(StopReason::Duration)
+                } else if exit_after_session
                     && stats
                         .lock()
                         .map(|s| !s.session_ends.is_empty())
                         .unwrap_or(false)
                 {
+                    Some(StopReason::SessionEnded)
+                } else {
+                    None
+                };
+                if let Some(r) = reason {
                     shutdown.store(true, Ordering::SeqCst);
+                    return r;
                 }
             }
         })
     };
     server::serve(listener, &config, &mut backend, &shutdown, &stats);
-    shutdown.store(true, Ordering::SeqCst);
-    let _ = watcher.join();
+    // `serve` returns only once the watcher set `shutdown`; a panicked watcher is the only other
+    // way here, and then a signal is the likeliest reason anyone stopped it.
+    let stopped_by = watcher.join().unwrap_or(StopReason::Signal);
     let final_stats = stats.lock().map(|s| s.clone()).unwrap_or_default();
     eprintln!(
-        "serve-rm65: {} session(s), {} commands, {} frames applied / {} ignored, backend real-time factor {:.0}x",
+        "serve-rm65: stopped by {}: {} session(s), {} refused busy, {} commands, {} bad line(s), \
+         {} frames applied / {} refused, backend real-time factor {:.0}x",
+        match stopped_by {
+            StopReason::Signal => "signal",
+            StopReason::Duration => "--duration-s",
+            StopReason::SessionEnded => "the end of the session (--exit-after-session)",
+        },
         final_stats.sessions,
+        final_stats.refused_busy,
         final_stats.commands,
+        final_stats.bad_lines + final_stats.oversized_lines,
         final_stats.frames_applied,
         final_stats.frames_ignored,
         final_stats.realtime_factor()
@@ -318,6 +374,8 @@ pub fn run(a: ServeArgs) -> Result<()> {
         let report = Report {
             addr: bound.to_string(),
             backend: format!("{:?}", a.backend).to_lowercase(),
+            stopped_by,
+            idle_timeout_s: config.idle_timeout_s,
             stats: final_stats,
             served: tap.lock().map(|t| t.clone()).unwrap_or_default(),
             final_joint_rad: state.as_ref().map(|s| s.joint_rad),
@@ -327,12 +385,60 @@ pub fn run(a: ServeArgs) -> Result<()> {
             }),
             final_force_n: force,
         };
-        let text = serde_json::to_string_pretty(&report)?;
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+        write_report(path, &report)?;
+        eprintln!("serve-rm65: report written to {}", path.display());
     }
     Ok(())
+}
+
+/// `--report` must name a file in an existing folder (not a folder itself), so a typo fails
+/// before serving rather than after the session it was meant to record.
+fn check_report_path(path: &Path) -> Result<()> {
+    if path.is_dir() {
+        bail!(
+            "--report {}: is a directory; expected a file path",
+            path.display()
+        );
+    }
+    let dir = report_dir(path);
+    if !dir.is_dir() {
+        bail!(
+            "--report {}: the folder {} does not exist",
+            path.display(),
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
+fn report_dir(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// Writes `value` as pretty JSON atomically: a temporary file in the same folder, synced, then
+/// renamed over `path`, so a crash or a full disk never leaves half a report over a good one.
+fn write_report<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut bytes = serde_json::to_vec_pretty(value)?;
+    bytes.push(b'\n');
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "report".into());
+    let tmp = report_dir(path).join(format!(".{name}.tmp-{}", std::process::id()));
+    let written = (|| -> Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(&bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)?;
+        Ok(())
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written.with_context(|| format!("--report {}: cannot write it", path.display()))
 }
 
 fn bench_client(a: &ServeArgs) -> Result<()> {
@@ -364,8 +470,7 @@ fn bench_client(a: &ServeArgs) -> Result<()> {
         stats.realtime_factor()
     );
     if let Some(path) = &a.report {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        write_report(path, &report)?;
     }
     Ok(())
 }

@@ -295,15 +295,17 @@ fn help_states_the_loopback_default_and_the_idle_bound() {
 #[test]
 fn bad_flags_fail_before_serving() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let missing = dir.path().join("no/such/folder/report.json");
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "x").expect("write");
+    let under_a_file = file.join("report.json");
     let cases: [(Vec<&str>, &str); 3] = [
         (
             vec!["--report", dir.path().to_str().expect("utf-8")],
             "is a directory",
         ),
         (
-            vec!["--report", missing.to_str().expect("utf-8")],
-            "does not exist",
+            vec!["--report", under_a_file.to_str().expect("utf-8")],
+            "is a file, not a folder",
         ),
         (vec!["--idle-timeout-s=-1"], "--idle-timeout-s -1"),
     ];

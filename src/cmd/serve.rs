@@ -12,7 +12,7 @@
 
 use std::io::Write;
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -28,6 +28,8 @@ use drivers::realman::server::{
     ServerStats, Tap, TapRecord, TappedBackend,
 };
 use drivers::rig::{KinematicRig, RigConfig};
+
+use crate::output::OutputPath;
 
 /// What stands behind the protocol.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -67,7 +69,8 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = server::DEFAULT_IDLE_TIMEOUT_S)]
     pub idle_timeout_s: f64,
     /// Write a JSON report on exit (also on Ctrl-C / SIGTERM): server counters, what was served,
-    /// the arm's final state, why serving stopped. Checked before serving, written atomically.
+    /// the arm's final state, why serving stopped. Checked before serving, written atomically
+    /// (`crate::output`).
     #[arg(long)]
     pub report: Option<PathBuf>,
 
@@ -284,11 +287,13 @@ pub fn run(a: ServeArgs) -> Result<()> {
         );
     }
     // A report that cannot be written is found now, not after the session it was to record.
-    if let Some(path) = &a.report {
-        check_report_path(path)?;
-    }
+    let report_out = a
+        .report
+        .as_deref()
+        .map(|p| OutputPath::check("--report", p))
+        .transpose()?;
     if a.bench_client {
-        return bench_client(&a);
+        return bench_client(&a, report_out.as_ref());
     }
     let config = ServerConfig {
         addr: a.addr,
@@ -364,7 +369,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         final_stats.frames_ignored,
         final_stats.realtime_factor()
     );
-    if let Some(path) = &a.report {
+    if let Some(out) = &report_out {
         let inner = backend.inner();
         let state = inner.state().ok();
         let force = inner.force().ok().map(|f| {
@@ -385,63 +390,13 @@ pub fn run(a: ServeArgs) -> Result<()> {
             }),
             final_force_n: force,
         };
-        write_report(path, &report)?;
-        eprintln!("serve-rm65: report written to {}", path.display());
+        out.write_json(&report)?;
+        eprintln!("serve-rm65: report written to {}", out.path().display());
     }
     Ok(())
 }
 
-/// `--report` must name a file in an existing folder (not a folder itself), so a typo fails
-/// before serving rather than after the session it was meant to record.
-fn check_report_path(path: &Path) -> Result<()> {
-    if path.is_dir() {
-        bail!(
-            "--report {}: is a directory; expected a file path",
-            path.display()
-        );
-    }
-    let dir = report_dir(path);
-    if !dir.is_dir() {
-        bail!(
-            "--report {}: the folder {} does not exist",
-            path.display(),
-            dir.display()
-        );
-    }
-    Ok(())
-}
-
-fn report_dir(path: &Path) -> PathBuf {
-    match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    }
-}
-
-/// Writes `value` as pretty JSON atomically: a temporary file in the same folder, synced, then
-/// renamed over `path`, so a crash or a full disk never leaves half a report over a good one.
-fn write_report<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut bytes = serde_json::to_vec_pretty(value)?;
-    bytes.push(b'\n');
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "report".into());
-    let tmp = report_dir(path).join(format!(".{name}.tmp-{}", std::process::id()));
-    let written = (|| -> Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(&bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)?;
-        Ok(())
-    })();
-    if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    written.with_context(|| format!("--report {}: cannot write it", path.display()))
-}
-
-fn bench_client(a: &ServeArgs) -> Result<()> {
+fn bench_client(a: &ServeArgs, report_out: Option<&OutputPath>) -> Result<()> {
     let kind = a.backend;
     let seed = a.seed;
     let handle = server::spawn(
@@ -469,8 +424,8 @@ fn bench_client(a: &ServeArgs) -> Result<()> {
         stats.commands,
         stats.realtime_factor()
     );
-    if let Some(path) = &a.report {
-        write_report(path, &report)?;
+    if let Some(out) = report_out {
+        out.write_json(&report)?;
     }
     Ok(())
 }

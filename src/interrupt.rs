@@ -19,8 +19,8 @@ pub fn install() {
             REQUESTED.store(true, Ordering::SeqCst);
             if n == 1 {
                 eprintln!(
-                    "\ninterrupted: finishing the running trials and writing what finished \
-                     (press Ctrl-C again to quit at once)"
+                    "\ninterrupted: stopping cleanly and writing what finished (a campaign \
+                     finishes its running trials first); press Ctrl-C again to quit at once"
                 );
             } else {
                 eprintln!("\ninterrupted twice: quitting without writing results");

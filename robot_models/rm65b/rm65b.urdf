@@ -9,10 +9,18 @@
     every link frame Link1..Link6 coincides with the modified-DH frame of the same index, and the
     chain reproduces the DH table (a, alpha, d, offset) exactly; robot_models' tests check this.
   - Joint limits and maximum speeds: vendor datasheet (deg, deg/s) converted to rad, rad/s.
-  - Joint acceleration (URDF 1.2 `acceleration`): the datasheet gives "100" in the controller's
-    default units. RealMan's joint-parameter commands use RPM for speed and RPM/s for acceleration
-    (and require acceleration/speed >= 1.5), so 100 is read as 100 RPM/s = 600 deg/s^2 =
-    10.472 rad/s^2. This is an interpretation, not a measured value.
+  - URDF 1.0, standard geometry only, so that urdfdom (check_urdf, RViz, MoveIt), Pinocchio and
+    MuJoCo load this file as it is; robot_models' and the repository's interop tests run them.
+  - Joint effort (N m): 60, 60, 30, 10, 10, 10 for joint1..joint6, the vendor's own figures from
+    its ROS description (RealManRobot/ros2_rm_robot, rm_description/urdf/rm_65.urdf). The twin
+    drives the joints kinematically (servo position control), so it reads no effort limit.
+  - Joint acceleration lives in `<sonotwin:limits acceleration="rad/s^2"/>` inside each joint, in
+    the XML namespace `urn:sonotwin:urdf-extensions:1` declared on <robot>; URDF 1.0 has no
+    acceleration limit and other parsers skip elements they do not know. robot_models reads it
+    (a URDF 1.2 `<limit acceleration>` in other files is still accepted). The datasheet gives
+    "100" in the controller's default units. RealMan's joint-parameter commands use RPM for
+    speed and RPM/s for acceleration (and require acceleration/speed >= 1.5), so 100 is read as
+    100 RPM/s = 600 deg/s^2 = 10.472 rad/s^2. This is an interpretation, not a measured value.
   - Link masses and centres of mass (mm in the vendor table, m here) for Link1..Link6: the vendor's
     RM65 dynamics table. Link6 is 0.107 kg there (facts.md lists 0.104; the vendor table wins).
     The base mass 1.862 kg is from facts.md; its centre of mass is estimated.
@@ -28,11 +36,16 @@
     around the measuring frame `sensor` at the sensor's mid-plane; a probe clamp (0.1 kg) and an
     L11-5-class linear probe (0.2 kg) whose face centre is the TCP frame `probe`:
     +z along the beam (away from the flange), +x along the 38.4 mm array, +y elevation.
-  - Geometry: collision and visual primitives (cylinders, capsules, boxes) sized from the
+  - Geometry: collision and visual primitives (cylinders, spheres, boxes) sized from the
     datasheet's 107 mm base and typical RM65 joint-module diameters; no meshes are shipped.
-    Capsule `length` is the length of the cylindrical part (URDF 1.2), along the local z axis.
+    A capsule (the links' collision shape in the twin) is written as its exact union: a cylinder
+    named N (radius r, length L along its local z) followed by two spheres of radius r named
+    N_cap0 and N_cap1 at the cylinder's -z and +z end centres. robot_models joins each such
+    triple back into one capsule (radius r, cylindrical part L), so the twin's rapier and MuJoCo
+    collision shapes are capsules as before; a triple whose spheres do not sit on the ends with
+    the cylinder's radius is refused.
 -->
-<robot name="rm65b_ft_probe" version="1.2">
+<robot name="rm65b_ft_probe" xmlns:sonotwin="urn:sonotwin:urdf-extensions:1">
   <material name="arm_white"><color rgba="0.92 0.92 0.92 1"/></material>
   <material name="joint_grey"><color rgba="0.35 0.35 0.38 1"/></material>
   <material name="sensor_blue"><color rgba="0.20 0.35 0.70 1"/></material>
@@ -69,7 +82,17 @@
     </visual>
     <visual name="shoulder_joint">
       <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
-      <geometry><capsule radius="0.045" length="0.05"/></geometry>
+      <geometry><cylinder radius="0.045" length="0.05"/></geometry>
+      <material name="joint_grey"/>
+    </visual>
+    <visual name="shoulder_joint_cap0">
+      <origin xyz="0 0.025 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.045"/></geometry>
+      <material name="joint_grey"/>
+    </visual>
+    <visual name="shoulder_joint_cap1">
+      <origin xyz="0 -0.025 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.045"/></geometry>
       <material name="joint_grey"/>
     </visual>
     <collision name="shoulder_column">
@@ -78,7 +101,15 @@
     </collision>
     <collision name="shoulder_joint">
       <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
-      <geometry><capsule radius="0.045" length="0.05"/></geometry>
+      <geometry><cylinder radius="0.045" length="0.05"/></geometry>
+    </collision>
+    <collision name="shoulder_joint_cap0">
+      <origin xyz="0 0.025 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.045"/></geometry>
+    </collision>
+    <collision name="shoulder_joint_cap1">
+      <origin xyz="0 -0.025 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.045"/></geometry>
     </collision>
   </link>
 
@@ -90,12 +121,30 @@
     </inertial>
     <visual name="upper_arm">
       <origin xyz="0.128 0 0" rpy="0 1.5707963267948966 0"/>
-      <geometry><capsule radius="0.04" length="0.256"/></geometry>
+      <geometry><cylinder radius="0.04" length="0.256"/></geometry>
+      <material name="arm_white"/>
+    </visual>
+    <visual name="upper_arm_cap0">
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.04"/></geometry>
+      <material name="arm_white"/>
+    </visual>
+    <visual name="upper_arm_cap1">
+      <origin xyz="0.256 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.04"/></geometry>
       <material name="arm_white"/>
     </visual>
     <collision name="upper_arm">
       <origin xyz="0.128 0 0" rpy="0 1.5707963267948966 0"/>
-      <geometry><capsule radius="0.04" length="0.256"/></geometry>
+      <geometry><cylinder radius="0.04" length="0.256"/></geometry>
+    </collision>
+    <collision name="upper_arm_cap0">
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.04"/></geometry>
+    </collision>
+    <collision name="upper_arm_cap1">
+      <origin xyz="0.256 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.04"/></geometry>
     </collision>
   </link>
 
@@ -107,12 +156,30 @@
     </inertial>
     <visual name="forearm">
       <origin xyz="0 -0.105 0" rpy="1.5707963267948966 0 0"/>
-      <geometry><capsule radius="0.035" length="0.21"/></geometry>
+      <geometry><cylinder radius="0.035" length="0.21"/></geometry>
+      <material name="arm_white"/>
+    </visual>
+    <visual name="forearm_cap0">
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.035"/></geometry>
+      <material name="arm_white"/>
+    </visual>
+    <visual name="forearm_cap1">
+      <origin xyz="0 -0.21 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.035"/></geometry>
       <material name="arm_white"/>
     </visual>
     <collision name="forearm">
       <origin xyz="0 -0.105 0" rpy="1.5707963267948966 0 0"/>
-      <geometry><capsule radius="0.035" length="0.21"/></geometry>
+      <geometry><cylinder radius="0.035" length="0.21"/></geometry>
+    </collision>
+    <collision name="forearm_cap0">
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.035"/></geometry>
+    </collision>
+    <collision name="forearm_cap1">
+      <origin xyz="0 -0.21 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.035"/></geometry>
     </collision>
   </link>
 
@@ -124,12 +191,30 @@
     </inertial>
     <visual name="wrist1_joint">
       <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
-      <geometry><capsule radius="0.033" length="0.05"/></geometry>
+      <geometry><cylinder radius="0.033" length="0.05"/></geometry>
+      <material name="joint_grey"/>
+    </visual>
+    <visual name="wrist1_joint_cap0">
+      <origin xyz="0 0.025 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.033"/></geometry>
+      <material name="joint_grey"/>
+    </visual>
+    <visual name="wrist1_joint_cap1">
+      <origin xyz="0 -0.025 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.033"/></geometry>
       <material name="joint_grey"/>
     </visual>
     <collision name="wrist1_joint">
       <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
-      <geometry><capsule radius="0.033" length="0.05"/></geometry>
+      <geometry><cylinder radius="0.033" length="0.05"/></geometry>
+    </collision>
+    <collision name="wrist1_joint_cap0">
+      <origin xyz="0 0.025 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.033"/></geometry>
+    </collision>
+    <collision name="wrist1_joint_cap1">
+      <origin xyz="0 -0.025 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.033"/></geometry>
     </collision>
   </link>
 
@@ -141,12 +226,30 @@
     </inertial>
     <visual name="wrist2">
       <origin xyz="0 -0.06 0" rpy="1.5707963267948966 0 0"/>
-      <geometry><capsule radius="0.032" length="0.09"/></geometry>
+      <geometry><cylinder radius="0.032" length="0.09"/></geometry>
+      <material name="arm_white"/>
+    </visual>
+    <visual name="wrist2_cap0">
+      <origin xyz="0 -0.015 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.032"/></geometry>
+      <material name="arm_white"/>
+    </visual>
+    <visual name="wrist2_cap1">
+      <origin xyz="0 -0.105 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.032"/></geometry>
       <material name="arm_white"/>
     </visual>
     <collision name="wrist2">
       <origin xyz="0 -0.06 0" rpy="1.5707963267948966 0 0"/>
-      <geometry><capsule radius="0.032" length="0.09"/></geometry>
+      <geometry><cylinder radius="0.032" length="0.09"/></geometry>
+    </collision>
+    <collision name="wrist2_cap0">
+      <origin xyz="0 -0.015 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.032"/></geometry>
+    </collision>
+    <collision name="wrist2_cap1">
+      <origin xyz="0 -0.105 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.032"/></geometry>
     </collision>
   </link>
 
@@ -255,42 +358,48 @@
     <parent link="base_link"/>
     <child link="Link1"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.1066860685499065" upper="3.1066860685499065" velocity="3.141592653589793" acceleration="10.471975511965978"/>
+    <limit lower="-3.1066860685499065" upper="3.1066860685499065" effort="60" velocity="3.141592653589793"/>
+    <sonotwin:limits acceleration="10.471975511965978"/>
   </joint>
   <joint name="joint2" type="revolute">
     <origin xyz="0 0 0" rpy="1.5707963267948966 -1.5707963267948966 0"/>
     <parent link="Link1"/>
     <child link="Link2"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.2689280275926285" upper="2.2689280275926285" velocity="3.141592653589793" acceleration="10.471975511965978"/>
+    <limit lower="-2.2689280275926285" upper="2.2689280275926285" effort="60" velocity="3.141592653589793"/>
+    <sonotwin:limits acceleration="10.471975511965978"/>
   </joint>
   <joint name="joint3" type="revolute">
     <origin xyz="0.256 0 0" rpy="0 0 1.5707963267948966"/>
     <parent link="Link2"/>
     <child link="Link3"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.356194490192345" upper="2.356194490192345" velocity="3.9269908169872414" acceleration="10.471975511965978"/>
+    <limit lower="-2.356194490192345" upper="2.356194490192345" effort="30" velocity="3.9269908169872414"/>
+    <sonotwin:limits acceleration="10.471975511965978"/>
   </joint>
   <joint name="joint4" type="revolute">
     <origin xyz="0 -0.21 0" rpy="1.5707963267948966 0 0"/>
     <parent link="Link3"/>
     <child link="Link4"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.1066860685499065" upper="3.1066860685499065" velocity="3.9269908169872414" acceleration="10.471975511965978"/>
+    <limit lower="-3.1066860685499065" upper="3.1066860685499065" effort="10" velocity="3.9269908169872414"/>
+    <sonotwin:limits acceleration="10.471975511965978"/>
   </joint>
   <joint name="joint5" type="revolute">
     <origin xyz="0 0 0" rpy="-1.5707963267948966 0 0"/>
     <parent link="Link4"/>
     <child link="Link5"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.234021442552742" upper="2.234021442552742" velocity="3.9269908169872414" acceleration="10.471975511965978"/>
+    <limit lower="-2.234021442552742" upper="2.234021442552742" effort="10" velocity="3.9269908169872414"/>
+    <sonotwin:limits acceleration="10.471975511965978"/>
   </joint>
   <joint name="joint6" type="revolute">
     <origin xyz="0 -0.144 0" rpy="1.5707963267948966 0 0"/>
     <parent link="Link5"/>
     <child link="Link6"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-6.283185307179586" upper="6.283185307179586" velocity="3.9269908169872414" acceleration="10.471975511965978"/>
+    <limit lower="-6.283185307179586" upper="6.283185307179586" effort="10" velocity="3.9269908169872414"/>
+    <sonotwin:limits acceleration="10.471975511965978"/>
   </joint>
 
   <joint name="flange_frame" type="fixed">

@@ -127,10 +127,13 @@ impl KinematicModel {
     }
 
     pub fn from_urdf_str(urdf: &str) -> Result<KinematicModel, ModelError> {
+        // Sonotwin's extensions and the checks urdf-rs would only report without the joint's
+        // name come first.
+        let ext = crate::urdf_load::read_extensions(urdf)?;
         let robot = urdf_rs::read_from_string(urdf).map_err(|e| ModelError::Parse {
             detail: e.to_string(),
         })?;
-        crate::urdf_load::load(&robot)
+        crate::urdf_load::load(&robot, &ext)
     }
 
     pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<KinematicModel, ModelError> {

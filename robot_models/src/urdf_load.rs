@@ -16,7 +16,84 @@ use crate::model::{
 /// Name of the collision element that defines the probe face footprint.
 pub const PROBE_FACE_ELEMENT: &str = "probe_face";
 
-pub(crate) fn load(robot: &urdf_rs::Robot) -> Result<KinematicModel, ModelError> {
+/// XML namespace of Sonotwin's URDF extensions. Other URDF parsers skip elements they do not
+/// know, so the file stays plain URDF 1.0 for urdfdom, Pinocchio and MuJoCo.
+pub const SONOTWIN_URDF_NS: &str = "urn:sonotwin:urdf-extensions:1";
+
+/// Suffixes of the two spheres that, after a cylinder named `N`, make up a capsule: `N_cap0` at
+/// the cylinder's local -z end, `N_cap1` at its +z end (URDF 1.0 has no capsule geometry).
+pub const CAPSULE_CAP_SUFFIXES: [&str; 2] = ["_cap0", "_cap1"];
+
+/// What the Sonotwin extensions of a URDF say (see [`SONOTWIN_URDF_NS`]).
+#[derive(Debug, Default)]
+pub(crate) struct Extensions {
+    /// `<sonotwin:limits acceleration="..."/>` inside `<joint name="...">`, rad/s^2.
+    joint_acceleration: HashMap<String, f64>,
+}
+
+/// Reads the `sonotwin:` elements of a URDF, and checks that every joint `<limit>` has the
+/// `effort` and `velocity` that URDF requires (urdfdom refuses a file without them; urdf-rs would
+/// say so without naming the joint).
+pub(crate) fn read_extensions(urdf: &str) -> Result<Extensions, ModelError> {
+    let root: xml::Element = urdf.parse().map_err(|e| ModelError::Parse {
+        detail: format!("{e}"),
+    })?;
+    let mut ext = Extensions::default();
+    for joint in root.get_children("joint", None) {
+        let name = joint.get_attribute("name", None).unwrap_or_default();
+        for limit in joint.get_children("limit", None) {
+            for (attr, field, expected) in [
+                (
+                    "velocity",
+                    "limit velocity",
+                    "a positive speed in rad/s; the attribute is missing (URDF requires it)",
+                ),
+                (
+                    "effort",
+                    "limit effort",
+                    "an effort in N m or N; the attribute is missing (URDF requires it)",
+                ),
+            ] {
+                if limit.get_attribute(attr, None).is_none() {
+                    return Err(ModelError::BadJointValue {
+                        joint: name.to_string(),
+                        field,
+                        value: f64::NAN,
+                        expected,
+                    });
+                }
+            }
+        }
+        for limits in joint.get_children("limits", Some(SONOTWIN_URDF_NS)) {
+            let Some(text) = limits.get_attribute("acceleration", None) else {
+                continue;
+            };
+            let bad = |value| ModelError::BadJointValue {
+                joint: name.to_string(),
+                field: "sonotwin:limits acceleration",
+                value,
+                expected: "a positive acceleration in rad/s^2",
+            };
+            let value: f64 = text.trim().parse().map_err(|_| bad(f64::NAN))?;
+            if !(value.is_finite() && value > 0.0) {
+                return Err(bad(value));
+            }
+            if ext
+                .joint_acceleration
+                .insert(name.to_string(), value)
+                .is_some()
+            {
+                return Err(ModelError::DuplicateName {
+                    kind: "sonotwin:limits acceleration of joint",
+                    name: name.to_string(),
+                });
+            }
+        }
+    }
+    Ok(ext)
+}
+
+pub(crate) fn load(robot: &urdf_rs::Robot, ext: &Extensions) -> Result<KinematicModel, ModelError> {
     // Unique names.
     let mut link_index: HashMap<&str, usize> = HashMap::new();
     for (i, l) in robot.links.iter().enumerate() {
@@ -239,7 +316,10 @@ pub(crate) fn load(robot: &urdf_rs::Robot) -> Result<KinematicModel, ModelError>
             axis,
             axis_is_z: (axis.into_inner() - Vector3::z()).norm() < 1e-15,
         });
-        limits.push(joint_limit(j)?);
+        limits.push(joint_limit(
+            j,
+            ext.joint_acceleration.get(&j.name).copied(),
+        )?);
     }
 
     // Frames must lie at the end of the chain: flange, then sensor, then probe.
@@ -264,23 +344,27 @@ pub(crate) fn load(robot: &urdf_rs::Robot) -> Result<KinematicModel, ModelError>
         links.push(LinkInfo {
             name: l.name.clone(),
             inertia: link_inertia(l)?,
-            collision: l
-                .collision
-                .iter()
-                .map(|c| link_shape(&l.name, c.name.clone(), &c.origin, &c.geometry, None))
-                .collect::<Result<_, _>>()?,
-            visual: l
-                .visual
-                .iter()
-                .map(|v| {
-                    let rgba = v
-                        .material
-                        .as_ref()
-                        .and_then(|m| material_rgba(robot, m))
-                        .map(|c| c.0);
-                    link_shape(&l.name, v.name.clone(), &v.origin, &v.geometry, rgba)
-                })
-                .collect::<Result<_, _>>()?,
+            collision: join_capsules(
+                &l.name,
+                l.collision
+                    .iter()
+                    .map(|c| link_shape(&l.name, c.name.clone(), &c.origin, &c.geometry, None))
+                    .collect::<Result<_, _>>()?,
+            )?,
+            visual: join_capsules(
+                &l.name,
+                l.visual
+                    .iter()
+                    .map(|v| {
+                        let rgba = v
+                            .material
+                            .as_ref()
+                            .and_then(|m| material_rgba(robot, m))
+                            .map(|c| c.0);
+                        link_shape(&l.name, v.name.clone(), &v.origin, &v.geometry, rgba)
+                    })
+                    .collect::<Result<_, _>>()?,
+            )?,
             parent_joint: parent_joint[li].map(|ji| robot.joints[ji].name.clone()),
             parent_link: parent_joint[li].map(|ji| robot.joints[ji].parent.link.clone()),
         });
@@ -335,7 +419,88 @@ fn material_rgba(robot: &urdf_rs::Robot, m: &urdf_rs::Material) -> Option<urdf_r
         .and_then(|g| g.color.as_ref().map(|c| c.rgba))
 }
 
-fn joint_limit(j: &urdf_rs::Joint) -> Result<JointLimit, ModelError> {
+/// Joins each cylinder `N` followed by spheres `N_cap0`, `N_cap1` of its radius on its end
+/// centres into the capsule they are the union of (the cylinder's origin, radius and length), in
+/// the cylinder's place. Spheres so named that do not fit their cylinder are an error.
+fn join_capsules(link: &str, shapes: Vec<LinkShape>) -> Result<Vec<LinkShape>, ModelError> {
+    let cap_name = |s: &LinkShape, base: &str, k: usize| {
+        s.name.as_deref() == Some(&format!("{base}{}", CAPSULE_CAP_SUFFIXES[k]))
+    };
+    let mut out = Vec::with_capacity(shapes.len());
+    let mut i = 0;
+    while i < shapes.len() {
+        let s = &shapes[i];
+        let triple = match (&s.shape, s.name.as_deref()) {
+            (
+                Shape::Cylinder {
+                    radius_m,
+                    half_length_m,
+                },
+                Some(base),
+            ) if i + 2 < shapes.len() => {
+                let caps = [&shapes[i + 1], &shapes[i + 2]];
+                (cap_name(caps[0], base, 0) && cap_name(caps[1], base, 1)).then_some((
+                    base,
+                    *radius_m,
+                    *half_length_m,
+                    caps,
+                ))
+            }
+            _ => None,
+        };
+        let Some((base, radius_m, half_length_m, caps)) = triple else {
+            out.push(s.clone());
+            i += 1;
+            continue;
+        };
+        for (k, cap) in caps.iter().enumerate() {
+            let end = if k == 0 {
+                -half_length_m
+            } else {
+                half_length_m
+            };
+            let want = s.origin * nalgebra::Point3::new(0.0, 0.0, end);
+            let at = cap.origin.translation.vector;
+            let fits = match cap.shape {
+                Shape::Sphere { radius_m: r } => {
+                    (r - radius_m).abs() <= 1e-12 && (at - want.coords).norm() <= 1e-9
+                }
+                _ => false,
+            };
+            if !fits {
+                return Err(ModelError::BadLink {
+                    link: link.to_string(),
+                    field: "geometry",
+                    detail: format!(
+                        "`{}` must be a sphere of radius {radius_m} m centred on the {} end of \
+                         cylinder `{base}` at {:?} (a capsule's cap), found {:?} at {:?}",
+                        cap.name.as_deref().unwrap_or_default(),
+                        if k == 0 { "-z" } else { "+z" },
+                        want.coords.as_slice(),
+                        cap.shape,
+                        at.as_slice(),
+                    ),
+                });
+            }
+        }
+        out.push(LinkShape {
+            name: s.name.clone(),
+            origin: s.origin,
+            shape: Shape::Capsule {
+                radius_m,
+                half_length_m,
+            },
+            rgba: s.rgba,
+        });
+        i += 3;
+    }
+    Ok(out)
+}
+
+fn joint_limit(
+    j: &urdf_rs::Joint,
+    ext_acceleration: Option<f64>,
+) -> Result<JointLimit, ModelError> {
     let bad = |field, value, expected| ModelError::BadJointValue {
         joint: j.name.clone(),
         field,
@@ -365,18 +530,22 @@ fn joint_limit(j: &urdf_rs::Joint) -> Result<JointLimit, ModelError> {
             "a positive speed in rad/s",
         ));
     }
-    if l.acceleration.is_nan() || l.acceleration <= 0.0 {
+    // Sonotwin's extension first; a URDF 1.2 `<limit acceleration>` otherwise (infinite, i.e. no
+    // limit, when neither is given).
+    let acceleration = ext_acceleration.unwrap_or(l.acceleration);
+    if acceleration.is_nan() || acceleration <= 0.0 {
         return Err(bad(
             "limit acceleration",
-            l.acceleration,
-            "a positive acceleration in rad/s^2 (URDF 1.2)",
+            acceleration,
+            "a positive acceleration in rad/s^2 (<sonotwin:limits acceleration=\"..\"/> in the \
+             joint, or URDF 1.2 <limit acceleration>)",
         ));
     }
     Ok(JointLimit {
         lower_rad: lower,
         upper_rad: upper,
         max_speed_rad_s: l.velocity,
-        max_accel_rad_s2: l.acceleration,
+        max_accel_rad_s2: acceleration,
     })
 }
 

@@ -5,9 +5,11 @@
 #   - the RealMan vendor SDK `Robotic_Arm` (tests that drive serve-rm65 with the vendor's client)
 #   - the Rerun 0.36.3 CLI/viewer (opening and checking .rrd recordings)
 #   - libtorch 2.11.0 for tch 0.24 (the `worldmodel` crate: world model and learned policy)
+#   - the interop readers (scripts/install_interop.sh): urdfdom's check_urdf (apt) and a venv with
+#     Pinocchio, MuJoCo, safetensors, numpy and jsonschema, pinned (tests/interop_*.rs)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-for s in install_mujoco.sh install_libtorch.sh install_vendor_sdk.sh install_rerun.sh; do
+for s in install_mujoco.sh install_libtorch.sh install_vendor_sdk.sh install_rerun.sh install_interop.sh; do
   if [ -x "scripts/$s" ]; then
     "scripts/$s" >/dev/null
   fi

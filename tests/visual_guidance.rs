@@ -233,8 +233,10 @@ fn a_visual_checkpoint_for_another_task_or_calibration_is_refused() {
     if let PolicySpec::Visual { checkpoint, .. } = &mut s.policy {
         *checkpoint = root().join("checkpoints/visual_carotid");
     }
-    let e = CampaignContext::new(&s).err().expect("refused").to_string();
+    // The whole chain: the scenario file, then the checkpoint's task against the scenario's.
+    let e = format!("{:#}", CampaignContext::new(&s).err().expect("refused"));
     assert!(e.contains("carotid") && e.contains("thyroid"), "{e}");
+    assert!(e.starts_with("in scenario file"), "{e}");
     // The paper's 30 Hz calibration with a checkpoint labelled on the visible primitives.
     let mut s = scenario("carotid_visual.toml");
     s.calibration = None;

@@ -93,9 +93,8 @@ impl VisualModel {
                 super::features::MAX_GOALS
             )));
         }
-        tch::manual_seed(config.seed as i64);
         let vs = nn::VarStore::new(device);
-        let net = VisualNet::new(&(vs.root() / "net"), &config.net);
+        let net = VisualNet::new(&(vs.root() / "net"), &config.net, config.seed);
         Ok(VisualModel {
             config,
             task: task.to_string(),

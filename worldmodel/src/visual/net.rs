@@ -7,6 +7,8 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, ModuleT};
 use tch::Tensor;
 
+use crate::seeded::{SeededDropout, SeededInit};
+
 use super::features::{IMAGE_CHANNELS, IMAGE_PX, VECTOR_DIM};
 
 /// Auxiliary targets: the active goal's first four error terms over their tolerances.
@@ -82,15 +84,20 @@ pub struct VisualNet {
     stop: nn::Linear,
     aux: nn::Linear,
     dropout: f64,
+    /// Dropout masks from a ChaCha8 stream, not libtorch's process-global generator.
+    masks: SeededDropout,
 }
 
 impl VisualNet {
-    pub fn new(p: &nn::Path, cfg: &VisualNetConfig) -> Self {
+    /// A network whose weights are a function of `seed` alone (`crate::seeded`: libtorch's
+    /// global generator would give other weights whenever another thread draws meanwhile).
+    pub fn new(p: &nn::Path, cfg: &VisualNetConfig, seed: u64) -> Self {
+        let init = SeededInit::new(seed);
         let mut convs = Vec::new();
         let mut c_in = IMAGE_CHANNELS as i64;
         for (i, &c) in cfg.channels.iter().enumerate() {
-            let conv = nn::conv2d(
-                p / format!("conv{i}"),
+            let conv = init.conv2d(
+                &(p / format!("conv{i}")),
                 c_in,
                 c,
                 4,
@@ -108,13 +115,19 @@ impl VisualNet {
         let h = cfg.hidden;
         VisualNet {
             convs,
-            fuse: nn::linear(p / "fuse", flat, h, Default::default()),
-            axis: nn::linear(p / "axis", h, 6, Default::default()),
-            bin: nn::linear(p / "bin", h, 30, Default::default()),
-            stop: nn::linear(p / "stop", h, 1, Default::default()),
-            aux: nn::linear(p / "aux", h, AUX_DIM as i64, Default::default()),
+            fuse: init.linear(&(p / "fuse"), flat, h),
+            axis: init.linear(&(p / "axis"), h, 6),
+            bin: init.linear(&(p / "bin"), h, 30),
+            stop: init.linear(&(p / "stop"), h, 1),
+            aux: init.linear(&(p / "aux"), h, AUX_DIM as i64),
             dropout: cfg.dropout,
+            masks: SeededDropout::new(controllers::seed::stream_seed(seed, "dropout")),
         }
+    }
+
+    /// Restarts the dropout masks from `seed` (at the start of a training run).
+    pub fn seed_dropout(&self, seed: u64) {
+        self.masks.reseed(seed);
     }
 
     /// `image`: `[B, IMAGE_CHANNELS, IMAGE_PX, IMAGE_PX]`, `vector`: `[B, VECTOR_DIM]`.
@@ -124,11 +137,8 @@ impl VisualNet {
             x = conv.forward_t(&x, train).relu();
         }
         let x = Tensor::cat(&[x.flatten(1, -1), vector.shallow_clone()], 1);
-        let h = self
-            .fuse
-            .forward_t(&x, train)
-            .relu()
-            .dropout(self.dropout, train);
+        let h = self.fuse.forward_t(&x, train).relu();
+        let h = self.masks.apply(&h, self.dropout, train);
         let b = h.size()[0];
         VisualOutput {
             axis_logits: self.axis.forward_t(&h, train),

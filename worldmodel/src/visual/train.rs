@@ -175,7 +175,9 @@ pub fn train(
     }
     .build(&model.vs, cfg.lr)?;
     let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "visual_order"));
-    tch::manual_seed(stream_seed(cfg.seed, "visual_dropout") as i64);
+    model
+        .net
+        .seed_dropout(stream_seed(cfg.seed, "visual_dropout"));
     let steps_per_epoch = flat.len().div_ceil(cfg.batch_size);
     let total = steps_per_epoch * cfg.epochs;
     let started = Instant::now();

@@ -132,6 +132,7 @@ pub fn run_campaign_recorded(
     });
     let hard = scenario.safety.force_hard_n;
     Ok(CampaignResults {
+        schema_version: crate::report::RESULTS_SCHEMA_VERSION,
         scenario: scenario.name.clone(),
         task: scenario.task,
         seed: opts.seed,
@@ -225,6 +226,7 @@ mod tests {
             })
             .collect();
         CampaignResults {
+            schema_version: crate::report::RESULTS_SCHEMA_VERSION,
             scenario: "check".into(),
             task: crate::scenario::TaskKind::Carotid,
             seed: 1,

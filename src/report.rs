@@ -103,6 +103,10 @@ pub struct SafetySummary {
 /// The whole results file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CampaignResults {
+    /// The results format's version: `schema/results-v{N}.json` describes it. Files written
+    /// before it existed read as 1.
+    #[serde(default = "results_schema_version")]
+    pub schema_version: u32,
     pub scenario: String,
     pub task: TaskKind,
     pub seed: u64,
@@ -121,6 +125,13 @@ pub struct CampaignResults {
     /// complete.
     #[serde(default)]
     pub partial: Option<PartialRun>,
+}
+
+/// The version of the results format this build writes (`schema/results-v1.json`).
+pub const RESULTS_SCHEMA_VERSION: u32 = 1;
+
+fn results_schema_version() -> u32 {
+    RESULTS_SCHEMA_VERSION
 }
 
 /// Why a campaign's results hold fewer trials than were asked for.

@@ -149,9 +149,10 @@ fn results_of_sonotwin_run_validate_against_the_json_schema() {
     );
     let results: Value = serde_json::from_str(&std::fs::read_to_string(&tiny).unwrap()).unwrap();
     assert_eq!(results["trials"].as_array().unwrap().len(), 2);
+    assert_eq!(results["schema_version"], 1, "the writer names its schema");
 
     // Valid variants the format allows: a partial run, a file that names its schema version,
-    // a file written before `partial` existed.
+    // a file written before `partial` and `schema_version` existed.
     let mut partial = results.clone();
     partial["partial"] = serde_json::json!({
         "trials_requested": 4, "trials_finished": 2, "reason": "interrupted by a signal"
@@ -160,6 +161,7 @@ fn results_of_sonotwin_run_validate_against_the_json_schema() {
     versioned["schema_version"] = 1.into();
     let mut older = results.clone();
     older.as_object_mut().unwrap().remove("partial");
+    older.as_object_mut().unwrap().remove("schema_version");
 
     // Invalid ones the schema must refuse.
     let mut no_trials = results.clone();

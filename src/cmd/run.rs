@@ -253,6 +253,9 @@ fn run_with_baselines(
             results,
         });
     }
+    if rows.is_empty() {
+        bail!("interrupted by a signal before the first campaign finished: nothing to report");
+    }
     println!("{}", policy_table(&rows));
     println!(
         "{} per subject:\n{}",

@@ -81,6 +81,11 @@ pub fn run_campaign_recorded(
     opts.validate()?;
     let ctx = CampaignContext::new(scenario)?;
     crate::interrupt::install();
+    tracing::info!(
+        scenario = %scenario.name,
+        trials = opts.trials,
+        "campaign started (Ctrl-C stops it and keeps the trials that finished)"
+    );
     let bar = if opts.progress {
         let b = ProgressBar::new(u64::from(opts.trials));
         b.set_style(

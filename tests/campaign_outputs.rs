@@ -171,7 +171,7 @@ fn ctrl_c_keeps_the_trials_that_finished_marked_partial() {
     let dir = tempfile::tempdir().expect("tempdir");
     let s = tiny_scenario(dir.path(), 2000);
     let results = dir.path().join("partial.json");
-    let child = Command::new(env!("CARGO_BIN_EXE_sonotwin"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sonotwin"))
         .args([
             "run",
             s.to_str().expect("utf-8"),
@@ -181,13 +181,31 @@ fn ctrl_c_keeps_the_trials_that_finished_marked_partial() {
             "--out",
             results.to_str().expect("utf-8"),
         ])
-        .env_remove("RUST_LOG")
+        .env("RUST_LOG", "sonotwin=info")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("sonotwin starts");
-    // Long enough for a few trials to finish, far too short for 2000.
-    std::thread::sleep(Duration::from_secs(4));
+    // The signal goes after the handler is in place (the campaign's first log line says so),
+    // however slow the machine is; then a moment for a few trials, far too short for 2000.
+    let stderr = child.stderr.take().expect("stderr");
+    let (started_tx, started_rx) = std::sync::mpsc::channel();
+    let stderr_reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in std::io::BufRead::lines(std::io::BufReader::new(stderr)) {
+            let line = line.unwrap_or_default();
+            if line.contains("campaign started") {
+                let _ = started_tx.send(());
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    started_rx
+        .recv_timeout(Duration::from_secs(300))
+        .expect("the campaign starts");
+    std::thread::sleep(Duration::from_secs(2));
     let killed = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
@@ -195,7 +213,8 @@ fn ctrl_c_keeps_the_trials_that_finished_marked_partial() {
     assert!(killed.success());
     let started = Instant::now();
     let out = child.wait_with_output().expect("sonotwin ends");
-    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    let stdout = text(&out.stdout);
+    let stderr = stderr_reader.join().expect("stderr reader");
     assert_eq!(out.status.code(), Some(1), "{stdout}\n{stderr}");
     assert!(
         started.elapsed() < Duration::from_secs(120),

@@ -45,9 +45,19 @@ pub struct CampaignContext {
     pub tolerances: GoalTolerances,
     /// The learned models the scenario names (world model imager, learned policy).
     pub learned: crate::learned::LearnedAssets,
+    /// Each subject's phantom geometry, built by the first trial that needs it and shared by
+    /// the rest (trials differ only in motion; see [`Phantom::with_motion`]).
+    phantoms: Vec<std::sync::OnceLock<Phantom>>,
 }
 
 impl CampaignContext {
+    /// The phantom of subject `k` (of [`CampaignContext::subjects`]) with `motion`.
+    pub fn phantom(&self, k: usize, motion: phantoms::MotionConfig) -> Phantom {
+        self.phantoms[k]
+            .get_or_init(|| Phantom::new(&self.subjects[k], phantoms::MotionConfig::default()))
+            .with_motion(motion)
+    }
+
     /// The goal judge of `world` (phantom ground truth under the campaign's tolerances); each
     /// caller gets its own, as policies and the loop each keep one.
     pub fn judge(&self, world: &TrialWorld) -> PhantomJudge {
@@ -119,6 +129,10 @@ impl CampaignContext {
         Ok(CampaignContext {
             model,
             calibration,
+            phantoms: subjects
+                .iter()
+                .map(|_| std::sync::OnceLock::new())
+                .collect(),
             subjects,
             goal_names,
             tolerances: GoalTolerances::default(),
@@ -332,13 +346,14 @@ pub fn build_world(
     campaign_seed: u64,
 ) -> Result<TrialWorld> {
     let seed = trial_seed(campaign_seed, u64::from(index));
-    let subject = &ctx.subjects[index as usize % ctx.subjects.len()];
+    let k = index as usize % ctx.subjects.len();
+    let subject = &ctx.subjects[k];
     let mut motion = scenario.disturbances.clone();
     if motion.patient_motion.enabled && motion.patient_motion.seed == 0 {
         // Each trial's patient sways differently (phantoms: derive it from the trial seed).
         motion.patient_motion.seed = stream_seed(seed, "patient_motion");
     }
-    let phantom = Arc::new(Phantom::new(subject, motion));
+    let phantom = Arc::new(ctx.phantom(k, motion));
     let task = scenario.task.phantom_task();
     let base_from_phantom = scenario.placement.base_from_phantom();
 

@@ -8,6 +8,8 @@
 //! Time: the anatomy moves rigidly (breathing, patient sway) and the laryngo-tracheal group is
 //! lifted by swallowing. Every query takes `time_s` and works in the fixed phantom frame.
 
+use std::sync::Arc;
+
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use parry3d::query::{PointQuery, Ray, RayCast};
 use parry3d::shape::Cuboid;
@@ -115,14 +117,19 @@ impl StiffnessMap {
     }
 }
 
+/// A subject's neck in the phantom frame, with its motion. Everything but the motion depends on
+/// the subject alone and is shared (`Arc`) by [`Phantom::with_motion`]: building it (anatomy,
+/// lobe sections, stiffness map) costs tens of milliseconds, which a campaign would otherwise pay
+/// for every trial.
+#[derive(Clone)]
 pub struct Phantom {
-    subject: Subject,
-    anatomy: Anatomy,
+    subject: Arc<Subject>,
+    anatomy: Arc<Anatomy>,
     motion: Motion,
-    aabbs: Vec<Aabb>,
-    lobe_profiles: [LobeProfile; 2],
-    stiffness: StiffnessMap,
-    parry: ParryShapes,
+    aabbs: Arc<Vec<Aabb>>,
+    lobe_profiles: Arc<[LobeProfile; 2]>,
+    stiffness: Arc<StiffnessMap>,
+    parry: Arc<ParryShapes>,
 }
 
 impl std::fmt::Debug for Phantom {
@@ -157,26 +164,35 @@ impl Phantom {
             })
             .collect();
         let mut p = Phantom {
-            subject: subject.clone(),
-            anatomy,
+            subject: Arc::new(subject.clone()),
+            anatomy: Arc::new(anatomy),
             motion: Motion::new(motion),
-            aabbs,
-            lobe_profiles: [empty_profile(), empty_profile()],
-            stiffness: StiffnessMap {
+            aabbs: Arc::new(aabbs),
+            lobe_profiles: Arc::new([empty_profile(), empty_profile()]),
+            stiffness: Arc::new(StiffnessMap {
                 z0: 0.0,
                 dz: 1.0,
                 nz: 1,
                 nth: 1,
                 values: vec![1.0],
-            },
-            parry,
+            }),
+            parry: Arc::new(parry),
         };
-        p.lobe_profiles = [
+        p.lobe_profiles = Arc::new([
             p.compute_lobe_profile(Side::Right),
             p.compute_lobe_profile(Side::Left),
-        ];
-        p.stiffness = p.compute_stiffness_map();
+        ]);
+        p.stiffness = Arc::new(p.compute_stiffness_map());
         p
+    }
+
+    /// The same neck with other motion (another trial's patient sway): shares the geometry, so
+    /// it costs a `MotionConfig`, not a rebuild. Identical to `Phantom::new(subject, motion)`.
+    pub fn with_motion(&self, motion: MotionConfig) -> Phantom {
+        Phantom {
+            motion: Motion::new(motion),
+            ..self.clone()
+        }
     }
 
     pub fn subject(&self) -> &Subject {

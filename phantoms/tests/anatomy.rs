@@ -215,3 +215,31 @@ fn motion_moves_the_right_parts() {
         Some(K::CarotidLumen(Side::Right))
     );
 }
+
+/// A phantom that shares another's geometry with other motion (`with_motion`, one build per
+/// subject in a campaign) answers every query as one built from scratch with that motion.
+#[test]
+fn with_motion_is_the_phantom_built_with_that_motion() {
+    let subject = subjects::load("s05").unwrap();
+    let base = Phantom::new(&subject, MotionConfig::default());
+    let mut motion = MotionConfig::default();
+    motion.breathing.enabled = true;
+    motion.swallowing.enabled = true;
+    motion.patient_motion.enabled = true;
+    motion.patient_motion.seed = 17;
+    let shared = base.with_motion(motion.clone());
+    let fresh = Phantom::new(&subject, motion);
+    let right = fresh.anatomy().carotid(Side::Right).bifurcation;
+    let mut moved = 0;
+    for k in 0..200 {
+        let t = k as f64 * 0.05;
+        let p = right + Vector3::new((k % 7) as f64 * 2e-3, (k % 5) as f64 * -2e-3, 0.0);
+        let (a, b) = (shared.classify(&p, t), fresh.classify(&p, t));
+        assert_eq!((a.label, a.material), (b.label, b.material), "t = {t}");
+        assert_eq!(shared.skin_depth_m(&p, t), fresh.skin_depth_m(&p, t));
+        assert_eq!(shared.anatomy_pose(t), fresh.anatomy_pose(t));
+        moved += usize::from(shared.anatomy_pose(t) != base.anatomy_pose(t));
+    }
+    // The motion is the new one, not the base phantom's (which holds still).
+    assert!(moved > 100, "only {moved} of 200 poses moved");
+}

@@ -305,23 +305,3 @@ fn write_then_load_round_trips_with_checksums() {
         assert!(ta.equal(tb), "{na} differs");
     }
 }
-
-/// One-off: appends `[checksums]` to every shipped checkpoint TOML that lacks it, leaving
-/// the weights and the rest of the TOML byte for byte as they are. Run after replacing weights
-/// (remove the old table first): `cargo test -p worldmodel --test checkpoint_integrity --
-/// --ignored add_checksums_to_shipped_checkpoints`.
-#[test]
-#[ignore = "writes into checkpoints/"]
-fn add_checksums_to_shipped_checkpoints() {
-    for w in shipped_checkpoints() {
-        let (_, c) = checkpoint_paths(&w);
-        let text = std::fs::read_to_string(&c).unwrap();
-        if text.contains("[checksums") {
-            println!("{}: has checksums", c.display());
-            continue;
-        }
-        assert!(text.ends_with('\n'), "{}", c.display());
-        std::fs::write(&c, text + &checksums_toml(&w).unwrap()).unwrap();
-        println!("{}: added", c.display());
-    }
-}

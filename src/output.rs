@@ -85,6 +85,11 @@ impl OutputPath {
         })
     }
 
+    /// [`OutputPath::check`] of an optional flag: `None` when the flag was not given.
+    pub fn check_optional(flag: &'static str, path: Option<&Path>) -> Result<Option<OutputPath>> {
+        path.map(|p| OutputPath::check(flag, p)).transpose()
+    }
+
     /// The path as the user gave it.
     pub fn path(&self) -> &Path {
         &self.given
@@ -114,27 +119,6 @@ impl OutputPath {
             }
         }
     }
-}
-
-/// Checks every path in `paths` (flag, path) and returns them in order, failing on the first bad
-/// one; `None`s pass through.
-pub fn check_all<const N: usize>(
-    paths: [(&'static str, Option<&Path>); N],
-) -> Result<[Option<OutputPath>; N]> {
-    let mut out: [Option<OutputPath>; N] = std::array::from_fn(|_| None);
-    for (slot, (flag, path)) in out.iter_mut().zip(paths) {
-        if let Some(p) = path {
-            *slot = Some(OutputPath::check(flag, p)?);
-        }
-    }
-    Ok(out)
-}
-
-/// Writes JSON to `path` by the rules above, checking it first. For callers that have nothing
-/// to lose by checking late (the work is cheap); campaigns check with [`OutputPath::check`]
-/// before they start.
-pub fn write_json<T: Serialize>(flag: &'static str, path: &Path, value: &T) -> Result<()> {
-    OutputPath::check(flag, path)?.write_json(value)
 }
 
 /// `path` with every symbolic link along it resolved, the last component included, so the file a

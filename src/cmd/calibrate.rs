@@ -23,11 +23,7 @@ pub struct CalibrateArgs {
 }
 
 pub fn run(a: CalibrateArgs) -> Result<()> {
-    let out = a
-        .out
-        .as_deref()
-        .map(|p| crate::output::OutputPath::check("--out", p))
-        .transpose()?;
+    let out = crate::output::OutputPath::check_optional("--out", a.out.as_deref())?;
     let scenarios = a
         .scenarios
         .iter()

@@ -99,11 +99,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
 }
 
 fn wm(a: EvalWmArgs) -> Result<()> {
-    let out = a
-        .out
-        .as_deref()
-        .map(|p| OutputPath::check("--out", p))
-        .transpose()?;
+    let out = OutputPath::check_optional("--out", a.out.as_deref())?;
     set_threads(a.torch_threads);
     let data = load_dataset(&a.data)?;
     let model = WorldModel::load(&a.model, worldmodel::default_device())
@@ -161,11 +157,7 @@ struct PolicyRow {
 }
 
 fn policy(a: EvalPolicyArgs) -> Result<()> {
-    let out = a
-        .out
-        .as_deref()
-        .map(|p| OutputPath::check("--out", p))
-        .transpose()?;
+    let out = OutputPath::check_optional("--out", a.out.as_deref())?;
     set_threads(a.torch_threads);
     let group = super::train_policy::task_group(&a.task)?;
     let data = load_dataset(&a.data)?;

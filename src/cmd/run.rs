@@ -86,10 +86,8 @@ pub fn run(a: RunArgs) -> Result<()> {
     };
     opts.validate()?;
     // Every output is checked before the first trial, so a bad path costs no campaign.
-    let [out, record] = crate::output::check_all([
-        ("--out", a.out.as_deref()),
-        ("--record", a.record.as_deref()),
-    ])?;
+    let out = OutputPath::check_optional("--out", a.out.as_deref())?;
+    let record = OutputPath::check_optional("--record", a.record.as_deref())?;
     if !a.with.is_empty() && !a.baselines {
         bail!("--with adds rows to the --baselines table; pass --baselines too");
     }
@@ -295,11 +293,7 @@ fn run_suite(a: RunArgs) -> Result<()> {
         crate::campaign::validate_trials("--trials", n)?;
     }
     crate::campaign::validate_threads(a.threads)?;
-    let out = a
-        .out
-        .as_deref()
-        .map(|p| OutputPath::check("--out", p))
-        .transpose()?;
+    let out = OutputPath::check_optional("--out", a.out.as_deref())?;
     let opts = CampaignOptions {
         trials: 0,
         seed: 0,

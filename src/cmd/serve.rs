@@ -287,11 +287,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         );
     }
     // A report that cannot be written is found now, not after the session it was to record.
-    let report_out = a
-        .report
-        .as_deref()
-        .map(|p| OutputPath::check("--report", p))
-        .transpose()?;
+    let report_out = OutputPath::check_optional("--report", a.report.as_deref())?;
     if a.bench_client {
         return bench_client(&a, report_out.as_ref());
     }

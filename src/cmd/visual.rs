@@ -265,11 +265,7 @@ pub struct EvalVisualArgs {
 }
 
 pub fn eval_visual(a: EvalVisualArgs) -> Result<()> {
-    let out = a
-        .out
-        .as_deref()
-        .map(|p| crate::output::OutputPath::check("--out", p))
-        .transpose()?;
+    let out = crate::output::OutputPath::check_optional("--out", a.out.as_deref())?;
     tch::set_num_threads(a.torch_threads.max(1));
     let data = load_all(&a.data)?;
     let refs: Vec<&VisualDataset> = data.iter().collect();

@@ -7,13 +7,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-fn sonotwin(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sonotwin"))
-        .args(args)
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("sonotwin runs")
-}
+mod cli_support;
+use cli_support::{sonotwin, text};
 
 /// Runs the binary with `input` on stdin.
 fn sonotwin_stdin(args: &[&str], input: &str) -> Output {
@@ -32,10 +27,6 @@ fn sonotwin_stdin(args: &[&str], input: &str) -> Output {
         .write_all(input.as_bytes())
         .expect("stdin takes the input");
     child.wait_with_output().expect("sonotwin runs")
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
 }
 
 fn json_lines(out: &Output) -> Vec<serde_json::Value> {

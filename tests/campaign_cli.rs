@@ -2,18 +2,9 @@
 //! not depend on `--threads`.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn sonotwin(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sonotwin"))
-        .args(args)
-        .output()
-        .expect("sonotwin runs")
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
+mod cli_support;
+use cli_support::{sonotwin, text};
 
 /// A two-trial carotid campaign of short trials (2.6 s of simulated time each).
 fn tiny_scenario(dir: &Path, name: &str, policy: &str, pass: &str) -> PathBuf {

@@ -7,17 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-fn sonotwin(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sonotwin"))
-        .args(args)
-        .env_remove("RUST_LOG")
-        .output()
-        .expect("sonotwin runs")
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
+mod cli_support;
+use cli_support::{sonotwin, text};
 
 /// A campaign of short expert trials (1 s of simulated time each).
 fn tiny_scenario(dir: &Path, trials: u32) -> PathBuf {

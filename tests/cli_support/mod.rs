@@ -1,0 +1,18 @@
+//! Running the built `sonotwin` binary as a user does, for the end-to-end CLI tests.
+
+use std::process::{Command, Output};
+
+/// `sonotwin ARGS`, waited for, with the user's `RUST_LOG` removed so log lines do not depend on
+/// the shell the tests run from.
+pub fn sonotwin(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sonotwin"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("sonotwin runs")
+}
+
+/// Output bytes as text.
+pub fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}

@@ -122,8 +122,8 @@ pub fn fit_calibration(
         for i in 0..cfg.trials {
             let seed = trial_seed(cfg.seed, u64::from(i));
             let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, "calibration_sweep"));
-            let subject = &ctx.subjects[i as usize % ctx.subjects.len()];
-            let phantom = Phantom::new(subject, phantoms::MotionConfig::default());
+            let k = i as usize % ctx.subjects.len();
+            let phantom = ctx.phantom(k, phantoms::MotionConfig::default());
             motions.extend(trajectory_motions(&phantom, &s, &ctx, cfg, &mut rng)?);
         }
     }

@@ -33,12 +33,7 @@ pub fn install() {
     });
 }
 
-/// Whether a stop was requested (by a signal, or by [`request`]).
+/// Whether a stop was requested by a signal.
 pub fn requested() -> bool {
     REQUESTED.load(Ordering::SeqCst)
-}
-
-/// Requests a stop as a signal would (tests, and servers that stop on their own terms).
-pub fn request() {
-    REQUESTED.store(true, Ordering::SeqCst);
 }

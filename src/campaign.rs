@@ -34,7 +34,7 @@ impl CampaignOptions {
     /// Refuses trial and thread counts that cannot end well, before any work starts.
     pub fn validate(&self) -> Result<()> {
         validate_trials("--trials", self.trials)?;
-        validate_threads(self.threads)
+        validate_threads("--threads", self.threads)
     }
 }
 
@@ -52,13 +52,14 @@ pub fn validate_trials(what: &str, trials: u32) -> Result<()> {
     Ok(())
 }
 
-/// `--threads` must be 0 (one per core) or at most [`MAX_THREADS_PER_CORE`] per core.
-pub fn validate_threads(threads: usize) -> Result<()> {
+/// `what` (a flag or a field) = `threads` must be 0 (one per core) or at most
+/// [`MAX_THREADS_PER_CORE`] per core.
+pub fn validate_threads(what: &str, threads: usize) -> Result<()> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let max = (cores * MAX_THREADS_PER_CORE).max(8);
     if threads > max {
         bail!(
-            "--threads = {threads}: expected 0 (one per core) or 1..={max} on this machine \
+            "{what} = {threads}: expected 0 (one per core) or 1..={max} on this machine \
              ({cores} cores); more threads than that only contend for the cores"
         );
     }

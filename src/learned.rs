@@ -54,6 +54,7 @@ impl LearnedAssets {
             checkpoint,
             frame_rate_hz,
             ddim_steps,
+            workers,
         } = &scenario.imager
         {
             if !(frame_rate_hz.is_finite() && *frame_rate_hz > 0.0) {
@@ -64,15 +65,21 @@ impl LearnedAssets {
             }
             let path = scenario.resolve(checkpoint);
             tch::set_num_threads(1);
-            let model = load_world_model(&path)?;
+            crate::campaign::validate_threads("imager.workers", *workers)?;
+            let workers = match *workers {
+                0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+                n => n,
+            };
+            let models = (0..workers)
+                .map(|_| load_world_model(&path))
+                .collect::<Result<Vec<_>>>()?;
             let server = WorldModelServer::start(
-                model,
+                models,
                 ServerConfig {
                     sampler: Sampler::Ddim {
                         steps: *ddim_steps,
                         eta: 0.0,
                     },
-                    ..ServerConfig::default()
                 },
             )
             .map_err(|e| anyhow!("{e}"))?;

@@ -71,6 +71,10 @@ pub enum ImagerSpec {
         /// DDIM steps per frame.
         #[serde(default = "default_wm_ddim_steps")]
         ddim_steps: usize,
+        /// Threads evaluating frames, each with its own copy of the model (0 = one per core).
+        /// Frames do not depend on it: each is evaluated alone, on one intra-op thread.
+        #[serde(default)]
+        workers: usize,
     },
 }
 

@@ -292,7 +292,7 @@ fn run_suite(a: RunArgs) -> Result<()> {
     if let Some(n) = a.trials {
         crate::campaign::validate_trials("--trials", n)?;
     }
-    crate::campaign::validate_threads(a.threads)?;
+    crate::campaign::validate_threads("--threads", a.threads)?;
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
     let opts = CampaignOptions {
         trials: 0,

@@ -12,18 +12,19 @@
 //! than three quarters of it after the last frame returns that frame unchanged (same capture
 //! time), as a scanner at that frame rate would.
 //!
-//! Parallel trials share one [`WorldModelServer`]: a thread that owns the model and gathers
-//! the requests that arrive together into one batched forward. Each request carries its own
-//! seed and the sampler draws each element's noise from that seed alone
-//! ([`WorldModel::predict_latent_seeded`]), so a trial's frames do not depend on which other
-//! trials shared its batches.
+//! Parallel trials share one [`WorldModelServer`]: a pool of worker threads, each owning a copy
+//! of the model, that evaluate the requests of every trial one at a time. A request carries its
+//! own seed and is always evaluated alone, at batch 1 on one intra-op thread, so a trial's frames
+//! are the same bit for bit whichever worker served it and whatever other trials ran beside it.
+//! (Batching requests into one forward was faster per frame on one thread, but the BLAS picks
+//! kernels by matrix size: on some CPUs a trial's frames then changed with the number of trials
+//! that happened to share its batch, which made campaign results depend on timing.)
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
-use std::sync::Arc;
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
 
 use controllers::primitives::RelativeMotion;
 use controllers::{Frame, Imager, PortError};
@@ -39,44 +40,17 @@ pub trait ProbePoseSource {
     fn probe_pose(&mut self) -> Result<(f64, Isometry3<f64>), PortError>;
 }
 
-/// How the server batches.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// How the server samples.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ServerConfig {
-    /// Most requests in one forward.
-    pub max_batch: usize,
-    /// After the first request of a batch, how long to wait for others.
-    pub gather_wait: Duration,
     pub sampler: Sampler,
-}
-
-impl Default for ServerConfig {
-    fn default() -> Self {
-        ServerConfig {
-            max_batch: 32,
-            gather_wait: Duration::from_millis(2),
-            sampler: Sampler::default(),
-        }
-    }
 }
 
 /// Counters of a running server.
 #[derive(Debug, Default)]
 pub struct ServerStats {
-    pub batches: AtomicU64,
     pub predictions: AtomicU64,
     pub encodes: AtomicU64,
-}
-
-impl ServerStats {
-    /// Mean predictions per forward so far.
-    pub fn mean_batch(&self) -> f64 {
-        let b = self.batches.load(Ordering::Relaxed);
-        if b == 0 {
-            0.0
-        } else {
-            self.predictions.load(Ordering::Relaxed) as f64 / b as f64
-        }
-    }
 }
 
 type Reply<T> = Sender<Result<T, String>>;
@@ -103,33 +77,54 @@ pub struct ModelShape {
     pub context_frames: usize,
 }
 
-/// The thread that owns the world model and batches requests from every trial.
+/// The worker threads that own the world model copies and serve every trial's requests.
 pub struct WorldModelServer {
     tx: Option<Sender<Request>>,
-    thread: Option<JoinHandle<()>>,
+    workers: Vec<JoinHandle<()>>,
+    /// One clone per live client: the workers are joined on drop only when none is left.
+    clients: Arc<()>,
     shape: ModelShape,
     stats: Arc<ServerStats>,
 }
 
 impl WorldModelServer {
-    pub fn start(model: WorldModel, config: ServerConfig) -> Result<Self, PortError> {
+    /// One worker per model (load the same checkpoint once per worker: a libtorch tensor is
+    /// not shared across threads). Refuses an empty list and models of different shapes.
+    pub fn start(models: Vec<WorldModel>, config: ServerConfig) -> Result<Self, PortError> {
+        let first = models
+            .first()
+            .ok_or_else(|| port_error("world model server: expected at least one model"))?;
         let shape = ModelShape {
-            image_px: model.image_px(),
-            context_frames: model.context_frames(),
+            image_px: first.image_px(),
+            context_frames: first.context_frames(),
         };
+        for m in &models {
+            let s = ModelShape {
+                image_px: m.image_px(),
+                context_frames: m.context_frames(),
+            };
+            if s != shape {
+                return Err(port_error(format!(
+                    "world model server: models of different shapes ({shape:?} and {s:?})"
+                )));
+            }
+        }
         let (tx, rx) = mpsc::channel();
+        let rx = Arc::new(Mutex::new(rx));
         let stats = Arc::new(ServerStats::default());
-        let s = stats.clone();
-        let thread = std::thread::Builder::new()
-            .name("world-model".into())
-            .spawn(move || serve(model, config, rx, &s))
-            .map_err(|e| PortError::Other {
-                port: "imager",
-                detail: format!("world model server thread: {e}"),
-            })?;
+        let mut workers = Vec::with_capacity(models.len());
+        for (i, model) in models.into_iter().enumerate() {
+            let (rx, stats) = (rx.clone(), stats.clone());
+            let worker = std::thread::Builder::new()
+                .name(format!("world-model-{i}"))
+                .spawn(move || work(model, config, &rx, &stats))
+                .map_err(|e| port_error(format!("world model worker thread: {e}")))?;
+            workers.push(worker);
+        }
         Ok(WorldModelServer {
             tx: Some(tx),
-            thread: Some(thread),
+            workers,
+            clients: Arc::new(()),
             shape,
             stats,
         })
@@ -139,11 +134,17 @@ impl WorldModelServer {
         WorldModelClient {
             tx: self.tx.clone(),
             shape: self.shape,
+            _alive: self.clients.clone(),
         }
     }
 
     pub fn shape(&self) -> ModelShape {
         self.shape
+    }
+
+    /// Worker threads serving requests.
+    pub fn workers(&self) -> usize {
+        self.workers.len()
     }
 
     pub fn stats(&self) -> &ServerStats {
@@ -153,101 +154,66 @@ impl WorldModelServer {
 
 impl Drop for WorldModelServer {
     fn drop(&mut self) {
-        // The thread ends once every client is gone too; clients outliving the server keep it
-        // alive until they drop.
+        // The workers end once every client is gone too; clients outliving the server keep
+        // them alive until they drop, so join only when none is left (else they detach).
         self.tx = None;
-        if let Some(t) = self.thread.take() {
-            if std::sync::Arc::strong_count(&self.stats) == 2 {
-                let _ = t.join();
+        if Arc::strong_count(&self.clients) == 1 {
+            for w in self.workers.drain(..) {
+                let _ = w.join();
             }
         }
     }
 }
 
-fn serve(model: WorldModel, config: ServerConfig, rx: Receiver<Request>, stats: &ServerStats) {
+/// A worker: takes the next request of any trial and evaluates it alone.
+fn work(
+    model: WorldModel,
+    config: ServerConfig,
+    rx: &Mutex<Receiver<Request>>,
+    stats: &ServerStats,
+) {
+    // One intra-op thread (OpenMP's thread count is per thread): a frame's arithmetic must not
+    // depend on the machine's core count, and the workers are the parallelism.
+    tch::set_num_threads(1);
     let _guard = tch::no_grad_guard();
-    let mut pending: Option<Request> = None;
     loop {
-        let first = match pending.take() {
-            Some(r) => r,
-            None => match rx.recv() {
-                Ok(r) => r,
-                Err(_) => return,
-            },
+        let request = match rx.lock() {
+            Ok(rx) => rx.recv(),
+            Err(_) => return, // another worker panicked holding the queue
         };
-        match first {
-            Request::Encode { pixels, reply } => {
-                stats.encodes.fetch_add(1, Ordering::Relaxed);
-                let r = model
-                    .encode_frames(&pixels, 1)
-                    .map(|z| z.get(0).to_device(Device::Cpu))
-                    .map_err(|e| e.to_string());
-                let _ = reply.send(r);
-            }
-            predict @ Request::Predict { .. } => {
-                let mut batch = vec![predict];
-                while batch.len() < config.max_batch.max(1) {
-                    match rx.recv_timeout(config.gather_wait) {
-                        Ok(r @ Request::Predict { .. }) => batch.push(r),
-                        Ok(other) => {
-                            pending = Some(other);
-                            break;
-                        }
-                        Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => {
-                            break
-                        }
-                    }
-                }
-                run_batch(&model, config.sampler, batch, stats);
-            }
+        match request {
+            Ok(r) => serve(&model, config.sampler, r, stats),
+            Err(_) => return,
         }
     }
 }
 
-fn run_batch(model: &WorldModel, sampler: Sampler, batch: Vec<Request>, stats: &ServerStats) {
-    let mut contexts = Vec::with_capacity(batch.len());
-    let mut actions = Vec::with_capacity(batch.len());
-    let mut dts = Vec::with_capacity(batch.len());
-    let mut seeds = Vec::with_capacity(batch.len());
-    let mut replies = Vec::with_capacity(batch.len());
-    for r in batch {
-        if let Request::Predict {
+fn serve(model: &WorldModel, sampler: Sampler, request: Request, stats: &ServerStats) {
+    match request {
+        Request::Encode { pixels, reply } => {
+            stats.encodes.fetch_add(1, Ordering::Relaxed);
+            let r = model
+                .encode_frames(&pixels, 1)
+                .map(|z| z.get(0).to_device(Device::Cpu))
+                .map_err(|e| e.to_string());
+            let _ = reply.send(r);
+        }
+        Request::Predict {
             context,
             action,
             dt_s,
             seed,
             reply,
-        } = r
-        {
-            contexts.push(context);
-            actions.push(action);
-            dts.push(dt_s);
-            seeds.push(seed);
-            replies.push(reply);
-        }
-    }
-    stats.batches.fetch_add(1, Ordering::Relaxed);
-    stats
-        .predictions
-        .fetch_add(replies.len() as u64, Ordering::Relaxed);
-    let ctx = Tensor::stack(&contexts, 0);
-    let out = model
-        .predict_latent_seeded(&ctx, &actions, &dts, sampler, &seeds)
-        .map(|z| {
-            let frames = model.decode_frames(&z);
-            (z.to_device(Device::Cpu), frames)
-        });
-    match out {
-        Ok((z, frames)) => {
-            for (i, (reply, pixels)) in replies.into_iter().zip(frames).enumerate() {
-                let _ = reply.send(Ok((z.get(i as i64), pixels)));
-            }
-        }
-        Err(e) => {
-            let msg = e.to_string();
-            for reply in replies {
-                let _ = reply.send(Err(msg.clone()));
-            }
+        } => {
+            stats.predictions.fetch_add(1, Ordering::Relaxed);
+            let r = model
+                .predict_latent_seeded(&context.unsqueeze(0), &[action], &[dt_s], sampler, &[seed])
+                .map(|z| {
+                    let pixels = model.decode_frames(&z).swap_remove(0);
+                    (z.get(0).to_device(Device::Cpu), pixels)
+                })
+                .map_err(|e| e.to_string());
+            let _ = reply.send(r);
         }
     }
 }
@@ -257,6 +223,7 @@ fn run_batch(model: &WorldModel, sampler: Sampler, batch: Vec<Request>, stats: &
 pub struct WorldModelClient {
     tx: Option<Sender<Request>>,
     shape: ModelShape,
+    _alive: Arc<()>,
 }
 
 fn port_error(detail: impl Into<String>) -> PortError {
@@ -524,7 +491,7 @@ mod tests {
 
     #[test]
     fn bootstraps_then_generates_at_the_frame_interval() {
-        let server = WorldModelServer::start(tiny_model(), ServerConfig::default()).unwrap();
+        let server = WorldModelServer::start(vec![tiny_model()], ServerConfig::default()).unwrap();
         let clock = Rc::new(Cell::new(0.0));
         let mut im = imager(&server, &clock, 1);
         let c = server.shape().context_frames;
@@ -568,7 +535,7 @@ mod tests {
             self.all.notify_all();
             let (_arrived, t) = self
                 .all
-                .wait_timeout_while(arrived, Duration::from_secs(60), |a| *a < self.n)
+                .wait_timeout_while(arrived, std::time::Duration::from_secs(60), |a| *a < self.n)
                 .unwrap();
             assert!(
                 !t.timed_out(),
@@ -578,35 +545,31 @@ mod tests {
     }
 
     #[test]
-    fn a_trial_gets_the_same_frames_alone_or_batched_with_others() {
-        // One set of weights for both runs (tch's global seed is shared with parallel tests).
+    fn a_trial_gets_the_same_frames_alone_or_beside_others_on_any_worker() {
+        // One set of weights for every run (tch's global seed is shared with parallel tests).
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("wm");
         tiny_model().save(&path).unwrap();
         const CAPTURES: usize = 8;
-        let run = |parallel: usize| -> Vec<u8> {
-            // Batches of exactly `parallel`: the server gathers until the batch is full (the
-            // gather wait is only a hang guard), and every trial has its context encoded before
-            // any asks for a prediction (the barrier), so nothing on a loaded machine can split
-            // a batch or let an encode break one up.
-            let server = WorldModelServer::start(
-                WorldModel::load(&path, Device::Cpu).unwrap(),
-                ServerConfig {
-                    max_batch: parallel,
-                    gather_wait: Duration::from_secs(60),
-                    ..ServerConfig::default()
-                },
-            )
-            .unwrap();
+        // One trial per seed, all at once, on `workers` workers; each trial's frames in order.
+        let run = |seeds: &[u64], workers: usize| -> Vec<Vec<Vec<u8>>> {
+            let trials = seeds.len();
+            let models = (0..workers)
+                .map(|_| WorldModel::load(&path, Device::Cpu).unwrap())
+                .collect();
+            let server = WorldModelServer::start(models, ServerConfig::default()).unwrap();
+            assert_eq!(server.workers(), workers);
             let c = server.shape().context_frames;
             assert!(c < CAPTURES, "the trials get past the bootstrap");
-            let bootstrapped = Rendezvous::new(parallel);
-            let clients: Vec<_> = (0..parallel).map(|_| server.client()).collect();
+            // Every trial has its context encoded before any asks for a prediction, so the
+            // trials' predictions interleave on the workers.
+            let bootstrapped = Rendezvous::new(trials);
+            let clients: Vec<_> = (0..trials).map(|_| server.client()).collect();
             let out = std::thread::scope(|s| {
                 let handles: Vec<_> = clients
                     .into_iter()
-                    .enumerate()
-                    .map(|(k, client)| {
+                    .zip(seeds)
+                    .map(|(client, &seed)| {
                         let bootstrapped = &bootstrapped;
                         s.spawn(move || {
                             let clock = Rc::new(Cell::new(0.0));
@@ -616,20 +579,20 @@ mod tests {
                                 Box::new(Gradient(clock.clone())),
                                 ImagerConfig {
                                     frame_interval_s: 0.1,
-                                    seed: 7 + k as u64,
+                                    seed,
                                 },
                             )
                             .unwrap();
-                            let mut last = Vec::new();
+                            let mut frames = Vec::new();
                             for i in 0..CAPTURES {
                                 if i == c {
                                     bootstrapped.wait();
                                 }
                                 clock.set(i as f64 * 0.1);
-                                last = im.capture().unwrap().pixels;
+                                frames.push(im.capture().unwrap().pixels);
                             }
                             assert_eq!(im.generated_frames(), (CAPTURES - c) as u64);
-                            last
+                            frames
                         })
                     })
                     .collect();
@@ -638,23 +601,34 @@ mod tests {
                     .map(|h| h.join().unwrap())
                     .collect::<Vec<_>>()
             });
-            // Every prediction step of the trials was one forward of all of them.
-            let stats = server.stats();
-            let predictions = stats.predictions.load(Ordering::Relaxed);
-            assert_eq!(predictions, (parallel * (CAPTURES - c)) as u64);
-            assert_eq!(stats.batches.load(Ordering::Relaxed), (CAPTURES - c) as u64);
-            assert_eq!(stats.mean_batch(), parallel as f64, "requests were batched");
-            out[0].clone()
+            let predictions = server.stats().predictions.load(Ordering::Relaxed);
+            assert_eq!(predictions, (trials * (CAPTURES - c)) as u64);
+            out
         };
-        let alone = run(1);
-        let batched = run(3);
-        let diff = alone
-            .iter()
-            .zip(&batched)
-            .map(|(a, b)| (i32::from(*a) - i32::from(*b)).abs())
-            .max()
-            .unwrap();
-        assert_eq!(diff, 0, "max pixel difference {diff}");
+        let seeds = [7, 8, 9];
+        let together = run(&seeds, 2);
+        for (k, frames) in together.iter().enumerate() {
+            let alone = &run(&seeds[k..=k], 1)[0];
+            assert_eq!(frames.len(), alone.len());
+            for (i, (a, b)) in alone.iter().zip(frames).enumerate() {
+                let diff = a
+                    .iter()
+                    .zip(b)
+                    .map(|(x, y)| (i32::from(*x) - i32::from(*y)).abs())
+                    .max()
+                    .unwrap();
+                assert_eq!(diff, 0, "trial {k} frame {i}: max pixel difference {diff}");
+            }
+        }
+        assert_ne!(together[0], together[1], "trials with other seeds differ");
+    }
+
+    #[test]
+    fn a_server_refuses_no_models() {
+        let err = WorldModelServer::start(Vec::new(), ServerConfig::default())
+            .err()
+            .expect("no models");
+        assert!(err.to_string().contains("at least one model"), "{err}");
     }
 
     #[test]

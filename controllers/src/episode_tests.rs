@@ -1,177 +1,18 @@
-//! Loop-level tests of [`run_episode`] with small fake ports on the ideal Cartesian arm
-//! (`crate::testing`): a clock that jumps to each deadline, a servo that is exactly where it was
-//! told, a live F/T sensor in free air, and a scripted policy, imager and judge.
+//! Loop-level tests of [`run_episode`] with the small fake ports of `super::fakes`, on the ideal
+//! Cartesian arm (`crate::testing`): a clock that jumps to each deadline, a servo that is exactly
+//! where it was told, a live F/T sensor in free air, and a scripted policy, imager and judge.
 
-use std::cell::Cell;
-use std::rc::Rc;
+use nalgebra::Isometry3;
 
-use nalgebra::{Isometry3, Vector3};
-
+use super::fakes::{FakeArm, FakeClock, FakeFt, FakeImager, FakeJudge, ScriptedPolicy, Time};
 use super::*;
-use crate::hybrid::ControlPreset;
-use crate::kinematics::ToolParameters;
-use crate::ports::{GoalVerdict, StopKind, JOINTS};
-use crate::primitives::{Axis, Bin};
-use crate::safety::SafetyAction;
-use crate::testing::{down_pose_q, state_at, CartesianKinematics};
-
-/// Trial time shared by the fakes: the clock advances it, the arm and the sensor stamp their
-/// readings with it.
-#[derive(Clone, Default)]
-struct Time(Rc<Cell<f64>>);
-
-impl Time {
-    fn now(&self) -> f64 {
-        self.0.get()
-    }
-}
-
-struct FakeClock {
-    time: Time,
-    /// Waits for this time or later fail.
-    fail_from_s: Option<f64>,
-}
-
-impl Clock for FakeClock {
-    fn now_s(&self) -> f64 {
-        self.time.now()
-    }
-    fn wait_until(&mut self, time_s: f64) -> Result<(), PortError> {
-        if self.fail_from_s.is_some_and(|f| time_s >= f) {
-            return Err(PortError::Fault {
-                port: "clock",
-                detail: "timer died".into(),
-            });
-        }
-        if time_s > self.time.now() {
-            self.time.0.set(time_s);
-        }
-        Ok(())
-    }
-}
-
-/// An ideal servo: it is at its last target, measured now; after a stop it ignores targets.
-struct FakeArm {
-    time: Time,
-    q: [f64; JOINTS],
-    targets: u64,
-    stops: Vec<StopKind>,
-    /// What `stop` answers (the stop is still booked in `stops`).
-    stop_error: Option<PortError>,
-    /// Every state read fails (a link that is down from the start).
-    read_error: Option<PortError>,
-    stopped: bool,
-}
-
-impl Arm for FakeArm {
-    fn read_state(&mut self) -> Result<ArmState, PortError> {
-        if let Some(e) = &self.read_error {
-            return Err(e.clone());
-        }
-        Ok(state_at(self.q, self.time.now()))
-    }
-    fn stream_joint_target(&mut self, target_rad: &[f64; JOINTS]) -> Result<(), PortError> {
-        if !self.stopped {
-            self.q = *target_rad;
-            self.targets += 1;
-        }
-        Ok(())
-    }
-    fn stop(&mut self, kind: StopKind) -> Result<(), PortError> {
-        self.stops.push(kind);
-        self.stopped = true;
-        match &self.stop_error {
-            Some(e) => Err(e.clone()),
-            None => Ok(()),
-        }
-    }
-}
-
-/// A live sensor in free air: a constant offset (the bias a tare removes) plus a few hundredths
-/// of a newton of deterministic noise, so the stuck-sensor rule never sees a repeat.
-struct FakeFt {
-    time: Time,
-    offset_n: f64,
-    reads: u64,
-}
-
-impl ForceTorqueSensor for FakeFt {
-    fn read_wrench(&mut self) -> Result<WrenchSample, PortError> {
-        let noise = 0.01 * (self.reads % 3) as f64;
-        self.reads += 1;
-        Ok(WrenchSample {
-            time_s: self.time.now(),
-            wrench: Wrench::new(
-                Vector3::new(0.0, 0.0, -(self.offset_n + noise)),
-                Vector3::zeros(),
-            ),
-            overloaded: false,
-        })
-    }
-}
-
-struct FakeImager {
-    captures: u64,
-    /// Captures from this index on fail (a frozen or lost video stream).
-    fail_from: Option<u64>,
-}
-
-impl Imager for FakeImager {
-    fn capture(&mut self) -> Result<Frame, PortError> {
-        let n = self.captures;
-        self.captures += 1;
-        if self.fail_from.is_some_and(|f| n >= f) {
-            return Err(PortError::Timeout {
-                port: "imager",
-                timeout_s: 0.1,
-            });
-        }
-        Ok(Frame {
-            time_s: 0.0,
-            width: 2,
-            height: 2,
-            pixels: vec![0; 4],
-        })
-    }
-}
-
-/// Always the same motion; says stop on every `stop_every`-th decision.
-struct ScriptedPolicy {
-    axis: Axis,
-    bin: Bin,
-    stop_every: Option<u64>,
-    decisions: u64,
-    resets: u32,
-    /// The active goal of each observation.
-    goals_seen: Vec<usize>,
-}
-
-impl Policy for ScriptedPolicy {
-    fn reset(&mut self) {
-        self.resets += 1;
-    }
-    fn decide(&mut self, obs: &Observation<'_>) -> Result<Decision, PortError> {
-        self.decisions += 1;
-        self.goals_seen.push(obs.goal_index);
-        Ok(Decision {
-            axis: self.axis,
-            bin: self.bin,
-            stop: self.stop_every.is_some_and(|n| self.decisions % n == 0),
-        })
-    }
-}
-
-struct FakeJudge {
-    verdict: GoalVerdict,
-    judged: Vec<usize>,
-}
-
-impl GoalJudge for FakeJudge {
-    fn judge(&mut self, goal_index: usize) -> Result<GoalVerdict, PortError> {
-        self.judged.push(goal_index);
-        Ok(self.verdict)
-    }
-}
+use crate::hybrid::{ControlPreset, HybridConfig};
+use crate::kinematics::{Kinematics, ToolParameters};
+use crate::ports::{Decision, GoalVerdict, PortError, StopKind, JOINTS};
+use crate::primitives::{ActionCalibration, Axis, Bin};
+use crate::protocol::PrematureStop;
+use crate::safety::{Rule, SafetyAction, SafetyLimits};
+use crate::testing::{down_pose_q, CartesianKinematics};
 
 /// The Cartesian arm whose IK fails past `max_x` (base x): a reference pose out of reach.
 struct FencedX {
@@ -295,6 +136,14 @@ impl Rig {
     }
 
     fn run_on(&mut self, kinematics: &dyn Kinematics) -> EpisodeOutcome {
+        self.run_with(kinematics, &mut NoObserver)
+    }
+
+    fn run_with(
+        &mut self,
+        kinematics: &dyn Kinematics,
+        observer: &mut dyn EpisodeObserver,
+    ) -> EpisodeOutcome {
         let setup = EpisodeSetup {
             kinematics,
             calibration: &self.calibration,
@@ -311,7 +160,7 @@ impl Rig {
             policy: &mut self.policy,
             judge: &mut self.judge,
         };
-        run_episode(ports, &setup, &mut NoObserver).expect("a valid configuration")
+        run_episode(ports, &setup, observer).expect("a valid configuration")
     }
 
     /// How far the probe ended above where it started (base z; the probe points down).
@@ -644,4 +493,56 @@ fn an_aborted_tare_takes_no_decision_even_without_settling() {
     let o = rig.run();
     assert_eq!(rig.policy.decisions, 0);
     assert!(port_failure(&o).contains("tare"));
+}
+
+/// The probe's height (base z) at every tick, and the time of every decision.
+#[derive(Default)]
+struct Timeline {
+    heights_m: Vec<(f64, f64)>,
+    decisions_s: Vec<f64>,
+}
+
+impl EpisodeObserver for Timeline {
+    fn on_tick(&mut self, tick: &TickRecord<'_>) {
+        if let Some(s) = tick.state {
+            self.heights_m.push((tick.time_s, s.joint_positions_rad[2]));
+        }
+    }
+    fn on_decision(&mut self, time_s: f64, _step: u64, _decision: &Decision, _goal_index: usize) {
+        self.decisions_s.push(time_s);
+    }
+}
+
+/// The stages in their order: the tare holds the arm still, the settle presses it toward the
+/// setpoint with no decision for `settle_time_s`, then the scan decides at the policy rate.
+#[test]
+fn the_settle_runs_force_control_alone_for_settle_time_s() {
+    let mut rig = Rig::new();
+    rig.control = HybridConfig::with_preset(ControlPreset::NormalForceOnly);
+    rig.episode.settle_time_s = 0.3;
+    rig.episode.max_steps = 2;
+    let mut timeline = Timeline::default();
+    let o = rig.run_with(&CartesianKinematics, &mut timeline);
+    assert_eq!(o.end, EndReason::StepBudget);
+    let tare_end_s = rig.episode.tare_time_s;
+    let settle_end_s = tare_end_s + rig.episode.settle_time_s;
+    let first_s = timeline.decisions_s[0];
+    assert!(
+        first_s >= settle_end_s - 1e-9 && first_s < settle_end_s + 0.005,
+        "{first_s}"
+    );
+    assert_eq!(timeline.decisions_s.len(), 2);
+    let z0_m = q0()[2];
+    let mut settle_z_m = Vec::new();
+    for &(t, z) in &timeline.heights_m {
+        if t < tare_end_s - 1e-9 {
+            assert_eq!(z, z0_m, "the tare moved the arm at {t} s");
+        } else if t < first_s {
+            settle_z_m.push(z);
+        }
+    }
+    // Free air: 0 N of 4 N, so the settle goes down all along (~3.5 mm in 0.3 s).
+    assert!(settle_z_m.windows(2).all(|w| w[1] < w[0]));
+    let pressed_m = z0_m - settle_z_m.last().copied().unwrap_or(z0_m);
+    assert!(pressed_m > 0.002, "pressed {pressed_m} m");
 }

@@ -250,3 +250,20 @@ pub fn trial_imager(
     .map_err(|e| anyhow!("{e}"))?;
     Ok(AnyImager(Box::new(imager)))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unbounded_worker_count_is_refused_before_any_model_loads() {
+        // The checkpoint does not exist: the bound must be checked before it is read.
+        let s = Scenario::parse(
+            "name = \"t\"\ntask = \"carotid\"\nseed = 1\nimager = { kind = \"world_model\", \
+             checkpoint = \"/nonexistent/wm\", workers = 1000000 }\n",
+        )
+        .expect("scenario");
+        let e = format!("{:#}", LearnedAssets::load(&s).err().expect("refused"));
+        assert!(e.contains("imager.workers = 1000000: expected 0"), "{e}");
+    }
+}

@@ -4,7 +4,9 @@
 
 use nalgebra::Isometry3;
 
-use super::fakes::{FakeArm, FakeClock, FakeFt, FakeImager, FakeJudge, ScriptedPolicy, Time};
+use super::fakes::{
+    calibration, FakeArm, FakeClock, FakeFt, FakeImager, FakeJudge, ScriptedPolicy, Time,
+};
 use super::*;
 use crate::hybrid::{ControlPreset, HybridConfig};
 use crate::kinematics::{Kinematics, ToolParameters};
@@ -120,13 +122,7 @@ impl Rig {
             },
             control: HybridConfig::with_preset(ControlPreset::PositionOnly),
             safety: SafetyLimits::default(),
-            calibration: ActionCalibration {
-                scales: [1.0; 6],
-                none_below: [0.2; 6],
-                large_from: [0.7; 6],
-                small_step: [0.0005, 0.0005, 0.0005, 0.005, 0.005, 0.005],
-                large_step: [0.001, 0.001, 0.001, 0.01, 0.01, 0.01],
-            },
+            calibration: calibration(),
             goal_count: 2,
         }
     }

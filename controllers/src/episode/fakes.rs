@@ -247,3 +247,14 @@ impl GoalJudge for FakeJudge {
         Ok(self.verdict)
     }
 }
+
+/// The action calibration the loop tests share: 0.5 mm / 0.005 rad small steps, twice that large.
+pub fn calibration() -> crate::primitives::ActionCalibration {
+    crate::primitives::ActionCalibration {
+        scales: [1.0; 6],
+        none_below: [0.2; 6],
+        large_from: [0.7; 6],
+        small_step: [0.0005, 0.0005, 0.0005, 0.005, 0.005, 0.005],
+        large_step: [0.001, 0.001, 0.001, 0.01, 0.01, 0.01],
+    }
+}

@@ -221,7 +221,7 @@ fn push_bounded<T>(v: &mut Vec<T>, item: T, cap: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episode::fakes::{FakeImager, FakeJudge, ScriptedPolicy};
+    use crate::episode::fakes::{calibration, FakeImager, FakeJudge, ScriptedPolicy};
     use crate::episode::types::{ImageCapture, NoObserver};
     use crate::kinematics::Kinematics;
     use crate::ports::{Decision, GoalVerdict, PortError};
@@ -249,13 +249,7 @@ mod tests {
                 imager: FakeImager::new(),
                 policy: ScriptedPolicy::new(Axis::X, Bin::SmallPos),
                 judge: FakeJudge::new(true, 0.4),
-                calibration: ActionCalibration {
-                    scales: [1.0; 6],
-                    none_below: [0.2; 6],
-                    large_from: [0.7; 6],
-                    small_step: [0.0005, 0.0005, 0.0005, 0.005, 0.005, 0.005],
-                    large_step: [0.001, 0.001, 0.001, 0.01, 0.01, 0.01],
-                },
+                calibration: calibration(),
                 cfg: EpisodeConfig {
                     max_steps: 1000,
                     max_time_s: 100.0,

@@ -1,5 +1,6 @@
 //! Campaigns: many seeded trials of one scenario in parallel across cores.
 
+use std::ops::Range;
 use std::time::Instant;
 
 use anyhow::{bail, Result};
@@ -8,8 +9,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use crate::record::{record_trial, Recording};
-use crate::report::{summarise_goals, summarise_safety, CampaignResults, PartialRun};
+use crate::report::{
+    summarise_goals, summarise_safety, CampaignResults, PartialRun, ShardPart, TrialRecord,
+};
 use crate::scenario::Scenario;
+use crate::shard::Shard;
 use crate::trial::{run_trial, CampaignContext};
 
 /// How to run a campaign.
@@ -20,6 +24,8 @@ pub struct CampaignOptions {
     pub progress: bool,
     /// Worker threads (0 = one per core).
     pub threads: usize,
+    /// Run only this shard's block of the `trials` (see [`crate::shard`]); `None`: all.
+    pub shard: Option<Shard>,
 }
 
 /// The most trials one run takes. Each finished trial is kept in memory until the results are
@@ -34,7 +40,15 @@ impl CampaignOptions {
     /// Refuses trial and thread counts that cannot end well, before any work starts.
     pub fn validate(&self) -> Result<()> {
         validate_trials("--trials", self.trials)?;
+        if let Some(s) = &self.shard {
+            s.check_trials("--shard", self.trials)?;
+        }
         validate_threads("--threads", self.threads)
+    }
+
+    /// The trial indices this run covers: all of `0..trials`, or the shard's block.
+    pub fn trial_indices(&self) -> Range<u32> {
+        self.shard.map_or(0..self.trials, |s| s.trials(self.trials))
     }
 }
 
@@ -82,13 +96,15 @@ pub fn run_campaign_recorded(
     opts.validate()?;
     let ctx = CampaignContext::new(scenario)?;
     crate::interrupt::install();
+    let indices = opts.trial_indices();
     tracing::info!(
         scenario = %scenario.name,
-        trials = opts.trials,
+        trials = indices.len(),
+        shard = %opts.shard.map_or_else(|| "all".to_string(), |s| s.to_string()),
         "campaign started (Ctrl-C stops it and keeps the trials that finished)"
     );
     let bar = if opts.progress {
-        let b = ProgressBar::new(u64::from(opts.trials));
+        let b = ProgressBar::new(indices.len() as u64);
         b.set_style(
             ProgressStyle::with_template(
                 "{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} trials ({eta})",
@@ -107,7 +123,8 @@ pub fn run_campaign_recorded(
     // A trial that has started runs to its own end (the loop lifts the probe off the skin);
     // after a Ctrl-C no new trial starts, so the wait is at most one trial per worker.
     let runs: Vec<Option<Result<crate::trial::TrialRun>>> = pool.install(|| {
-        (0..opts.trials)
+        indices
+            .clone()
             .into_par_iter()
             .map(|i| {
                 if crate::interrupt::requested() {
@@ -124,39 +141,96 @@ pub fn run_campaign_recorded(
     });
     bar.finish_and_clear();
     let wall_time_s = started.elapsed().as_secs_f64();
-    let mut trials = Vec::new();
-    let mut sim_time_s = 0.0;
-    for r in runs.into_iter().flatten() {
-        let r = r?;
-        sim_time_s += r.sim_time_s;
-        trials.push(r.record);
-    }
-    let partial = (trials.len() < opts.trials as usize).then(|| PartialRun {
-        trials_requested: opts.trials,
+    let trials = runs
+        .into_iter()
+        .flatten()
+        .map(|r| r.map(|r| r.record))
+        .collect::<Result<Vec<_>>>()?;
+    let requested = indices.len() as u32;
+    let partial = (trials.len() < indices.len()).then(|| PartialRun {
+        trials_requested: requested,
         trials_finished: trials.len() as u32,
         reason: "interrupted by a signal (Ctrl-C or SIGTERM)".into(),
     });
-    let hard = scenario.safety.force_hard_n;
-    Ok(CampaignResults {
-        schema_version: crate::report::RESULTS_SCHEMA_VERSION,
+    let header = ResultsHeader {
         scenario: scenario.name.clone(),
         task: scenario.task,
         seed: opts.seed,
-        goals: summarise_goals(&trials, &ctx.goal_names),
-        safety: summarise_safety(&trials, hard),
-        force_hard_limit_n: hard,
-        safety_report: trials.iter().any(|t| t.safety.is_some()).then(|| {
-            crate::safety_report::summarise(
-                &trials,
-                &scenario.safety,
-                scenario.faults.detect_within_s(),
-            )
-        }),
-        trials,
-        wall_time_s,
-        sim_time_s,
-        partial,
-    })
+        scenario_hash: Some(scenario.content_hash()),
+        goal_names: ctx.goal_names.clone(),
+        safety: SafetyParams {
+            force_warn_n: scenario.safety.force_warn_n,
+            force_hard_n: scenario.safety.force_hard_n,
+            detect_within_s: scenario.faults.detect_within_s(),
+        },
+    };
+    let mut results = header.results(trials, wall_time_s, partial);
+    results.shard = opts.shard.map(|s| ShardPart {
+        index: s.index,
+        count: s.count,
+        trials_total: opts.trials,
+        first_trial: indices.start,
+        end_trial: indices.end,
+        scenario_file: scenario.source.as_ref().map(|p| p.display().to_string()),
+    });
+    Ok(results)
+}
+
+/// What a results file says beside its trials: which campaign, and the limits its safety
+/// summaries are judged by. One campaign run and a merge of its shards build their results
+/// through [`ResultsHeader::results`], so the two agree whenever their trials do.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResultsHeader {
+    pub scenario: String,
+    pub task: crate::scenario::TaskKind,
+    pub seed: u64,
+    pub scenario_hash: Option<String>,
+    pub goal_names: Vec<String>,
+    pub safety: SafetyParams,
+}
+
+/// The scenario's limits that the safety summaries use.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SafetyParams {
+    pub force_warn_n: f64,
+    pub force_hard_n: f64,
+    pub detect_within_s: f64,
+}
+
+impl ResultsHeader {
+    /// The results of `trials` (in trial order): per-goal success, safety summaries and the
+    /// simulated time, summed in trial order.
+    pub fn results(
+        &self,
+        trials: Vec<TrialRecord>,
+        wall_time_s: f64,
+        partial: Option<PartialRun>,
+    ) -> CampaignResults {
+        let hard = self.safety.force_hard_n;
+        let limits = controllers::safety::SafetyLimits {
+            force_warn_n: self.safety.force_warn_n,
+            force_hard_n: hard,
+            ..controllers::safety::SafetyLimits::default()
+        };
+        CampaignResults {
+            schema_version: crate::report::RESULTS_SCHEMA_VERSION,
+            scenario: self.scenario.clone(),
+            task: self.task,
+            seed: self.seed,
+            scenario_hash: self.scenario_hash.clone(),
+            shard: None,
+            goals: summarise_goals(&trials, &self.goal_names),
+            safety: summarise_safety(&trials, hard),
+            force_hard_limit_n: hard,
+            safety_report: trials.iter().any(|t| t.safety.is_some()).then(|| {
+                crate::safety_report::summarise(&trials, &limits, self.safety.detect_within_s)
+            }),
+            sim_time_s: trials.iter().map(|t| t.sim_time_s).sum(),
+            trials,
+            wall_time_s,
+            partial,
+        }
+    }
 }
 
 /// Threshold checks for `--check`: every failure, named.
@@ -236,6 +310,8 @@ mod tests {
             scenario: "check".into(),
             task: crate::scenario::TaskKind::Carotid,
             seed: 1,
+            scenario_hash: None,
+            shard: None,
             goals,
             safety: SafetySummary {
                 max_force_n,

@@ -33,6 +33,12 @@ enum Command {
     ServeRm65(cmd::serve::ServeArgs),
     /// Run a scenario campaign: trials in parallel, success and safety tables, JSON results.
     Run(cmd::run::RunArgs),
+    /// Merge the part files of a sharded campaign (`run --shard I/N`) into one campaign's
+    /// results, refusing missing or duplicated trials.
+    Merge(cmd::merge::MergeArgs),
+    /// Write (and with --submit, submit) a Slurm job array that runs a campaign in shards, its
+    /// merge job, and a Kubernetes Indexed Job of the same shards.
+    Slurm(cmd::slurm::SlurmArgs),
     /// Compare two results files goal by goal, with confidence intervals.
     Compare(cmd::compare::CompareArgs),
     /// Fit the action-primitive calibration (bin boundaries, scales, steps) from sweeps.
@@ -71,6 +77,8 @@ fn main() -> Result<()> {
         Command::Render(a) => cmd::render::run(a),
         Command::ServeRm65(a) => cmd::serve::run(a),
         Command::Run(a) => cmd::run::run(a),
+        Command::Merge(a) => cmd::merge::run(a),
+        Command::Slurm(a) => cmd::slurm::run(a),
         Command::Compare(a) => cmd::compare::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Dataset(a) => cmd::dataset::run(a),

@@ -32,6 +32,11 @@ pub struct TrialRecord {
     /// Ground-truth safety figures (true contact force, injected faults, end state).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safety: Option<crate::safety_report::TrialSafety>,
+    /// Simulated seconds the trial took, settling and lift included (the twin's clock at the
+    /// end). Kept per trial so that a campaign's total is the same sum in trial order whether
+    /// one process or many shards ran it. 0 in files written before it existed.
+    #[serde(default)]
+    pub sim_time_s: f64,
 }
 
 impl TrialRecord {
@@ -63,6 +68,7 @@ impl TrialRecord {
             goals,
             outcome,
             safety: None,
+            sim_time_s: 0.0,
         }
     }
 }
@@ -110,6 +116,14 @@ pub struct CampaignResults {
     pub scenario: String,
     pub task: TaskKind,
     pub seed: u64,
+    /// SHA-256 of the scenario as parsed ([`crate::scenario::Scenario::content_hash`]): the
+    /// parts of one campaign must agree on it to be merged. `None` in files written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario_hash: Option<String>,
+    /// Set when the file holds one shard of a campaign (`--shard I/N`); `None` for a whole
+    /// campaign and for merged results.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardPart>,
     pub goals: Vec<GoalSummary>,
     pub safety: SafetySummary,
     pub force_hard_limit_n: f64,
@@ -125,6 +139,30 @@ pub struct CampaignResults {
     /// complete.
     #[serde(default)]
     pub partial: Option<PartialRun>,
+}
+
+/// Which slice of a campaign a part file holds.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShardPart {
+    pub index: u32,
+    pub count: u32,
+    /// Trials of the whole campaign.
+    pub trials_total: u32,
+    /// The shard's trial indices: `first_trial..end_trial`.
+    pub first_trial: u32,
+    pub end_trial: u32,
+    /// The scenario file as the run was given it, for the rerun command `merge` prints.
+    pub scenario_file: Option<String>,
+}
+
+impl ShardPart {
+    pub fn shard(&self) -> crate::shard::Shard {
+        crate::shard::Shard {
+            index: self.index,
+            count: self.count,
+        }
+    }
 }
 
 /// The version of the results format this build writes (`schema/results-v1.json`).
@@ -487,7 +525,7 @@ pub fn compare_table(old: &CampaignResults, new: &CampaignResults) -> String {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]

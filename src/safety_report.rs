@@ -776,6 +776,7 @@ mod tests {
             goals: vec![],
             outcome: o,
             safety: Some(s),
+            sim_time_s: 5.0,
         };
         let r = summarise(&[rec], &SafetyLimits::default(), 0.5);
         assert_eq!((r.undetected_faults, r.hard_limit_violations), (1, 1));

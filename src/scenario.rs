@@ -468,6 +468,25 @@ impl Scenario {
         }
     }
 
+    /// SHA-256 (hex) of what the scenario runs: every field as parsed, written as JSON, except
+    /// `trials` and `seed`, which the command line may override and the results hold on their
+    /// own. Comments, key order and layout of the file do not change it; the files it names
+    /// (calibration, checkpoints) are not read. Results carry it so that the parts of a sharded
+    /// campaign can be checked to be runs of one scenario.
+    pub fn content_hash(&self) -> String {
+        use sha2::Digest;
+        let mut s = self.clone();
+        s.trials = 0;
+        s.seed = 0;
+        // A scenario that parsed serialises (its types are plain data); an error here would be
+        // a bug in a Serialize impl, and hashing its message still separates scenarios.
+        let json = serde_json::to_vec(&s).unwrap_or_else(|e| e.to_string().into_bytes());
+        sha2::Sha256::digest(&json)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
+
     /// Parses and validates scenario text.
     pub fn parse(text: &str) -> Result<Scenario> {
         let s: Scenario = toml::from_str(text).map_err(|e| parse_error(text, &e))?;

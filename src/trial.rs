@@ -569,5 +569,6 @@ pub fn run_in_world(
         outcome,
     );
     record.safety = Some(safety);
+    record.sim_time_s = sim_time_s;
     Ok(TrialRun { record, sim_time_s })
 }

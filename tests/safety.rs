@@ -35,6 +35,7 @@ fn run(s: &Scenario, n: u32) -> CampaignResults {
             seed: s.seed,
             progress: false,
             threads: 0,
+            shard: None,
         },
     )
     .expect("campaign runs");

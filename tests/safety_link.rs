@@ -55,6 +55,7 @@ fn every_link_fault_through_the_protocol_activates_is_detected_and_ends_safely()
             seed: s.seed,
             progress: false,
             threads: 1,
+            shard: None,
         },
     )
     .expect("campaign");

@@ -8,8 +8,9 @@ use crate::campaign::{check, run_campaign_recorded, CampaignOptions};
 use crate::output::OutputPath;
 use crate::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
 use crate::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
-use crate::report::{safety_table, success_table};
+use crate::report::{safety_table, success_table, CampaignResults};
 use crate::scenario::Scenario;
+use crate::shard::Shard;
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -69,6 +70,52 @@ pub struct RunArgs {
     /// refused. Repeat for several, e.g. the paper's latent policy and the scripted expert.
     #[arg(long = "with", value_name = "SCENARIO")]
     pub with: Vec<PathBuf>,
+    /// Run only shard I of N: the I-th of N nearly equal blocks of the trial indices (0-based),
+    /// each trial with the index and seed it has in the whole campaign; `sonotwin merge` puts
+    /// the parts together. Without it, a batch system's task index is used when set
+    /// (SLURM_ARRAY_TASK_ID, JOB_COMPLETION_INDEX or AWS_BATCH_JOB_ARRAY_INDEX with
+    /// SONOTWIN_SHARD_COUNT).
+    #[arg(long, value_name = "I/N", conflicts_with = "no_shard")]
+    pub shard: Option<String>,
+    /// Run every trial even inside a batch array (ignore its task index).
+    #[arg(long)]
+    pub no_shard: bool,
+}
+
+/// The shard this run covers: `--shard`, else the batch system's task index (said on stderr,
+/// so the log shows which variables were obeyed), else none.
+fn resolve_shard(a: &RunArgs) -> Result<Option<Shard>> {
+    if let Some(text) = &a.shard {
+        return Ok(Some(Shard::parse("--shard", text)?));
+    }
+    if a.no_shard {
+        return Ok(None);
+    }
+    let found = crate::shard::from_env(|k| std::env::var(k).ok())
+        .context("reading the batch system's task index (pass --no-shard to run every trial)")?;
+    Ok(found.map(|e| {
+        eprintln!(
+            "shard {} from {} (pass --no-shard to run every trial)",
+            e.shard, e.source
+        );
+        e.shard
+    }))
+}
+
+/// The tables every campaign prints, and the figures line.
+pub(crate) fn print_results(results: &CampaignResults) {
+    println!("{}", success_table(results));
+    println!("{}", safety_table(results));
+    if let Some(report) = &results.safety_report {
+        println!("{}", crate::safety_report::table(report));
+    }
+    println!(
+        "{} trials: {:.1} s simulated in {:.1} s wall ({:.1}x real time)",
+        results.trials.len(),
+        results.sim_time_s,
+        results.wall_time_s,
+        results.sim_time_s / results.wall_time_s.max(1e-9)
+    );
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
@@ -78,13 +125,22 @@ pub fn run(a: RunArgs) -> Result<()> {
         return run_suite(a);
     }
     let scenario = Scenario::load(&a.scenario)?;
+    let shard = resolve_shard(&a)?;
     let opts = CampaignOptions {
         trials: a.trials.unwrap_or(scenario.trials),
         seed: a.seed.unwrap_or(scenario.seed),
         progress: !a.quiet,
         threads: a.threads,
+        shard,
     };
     opts.validate()?;
+    if let Some(s) = shard {
+        let r = s.trials(opts.trials);
+        eprintln!(
+            "shard {s}: trials {}..{} of {} (seed {})",
+            r.start, r.end, opts.trials, opts.seed
+        );
+    }
     // Every output is checked before the first trial, so a bad path costs no campaign.
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
     let record = OutputPath::check_optional("--record", a.record.as_deref())?;
@@ -92,6 +148,9 @@ pub fn run(a: RunArgs) -> Result<()> {
         bail!("--with adds rows to the --baselines table; pass --baselines too");
     }
     if a.baselines {
+        if shard.is_some() {
+            bail!("--baselines runs several campaigns; shard the scenario without it");
+        }
         if a.record.is_some() || a.spawn || a.connect.is_some() || a.check {
             bail!("--baselines runs several campaigns: record or --check the scenario without it");
         }
@@ -126,7 +185,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         };
         let layout = CampaignLayout {
             name: format!("{} (seed {})", scenario.name, opts.seed),
-            trials: (0..opts.trials).collect(),
+            trials: opts.trial_indices().collect(),
             camera: None,
         };
         Some(Recording::open(&targets, &layout, rates)?)
@@ -142,31 +201,23 @@ pub fn run(a: RunArgs) -> Result<()> {
             );
         }
     }
-    println!("{}", success_table(&results));
-    println!("{}", safety_table(&results));
-    if let Some(report) = &results.safety_report {
-        println!("{}", crate::safety_report::table(report));
-    }
-    println!(
-        "{} trials: {:.1} s simulated in {:.1} s wall ({:.1}x real time)",
-        results.trials.len(),
-        results.sim_time_s,
-        results.wall_time_s,
-        results.sim_time_s / results.wall_time_s.max(1e-9)
-    );
+    print_results(&results);
     if let Some(out) = &out {
         out.write_json(&results)?;
         println!("results: {}", out.path().display());
     }
     interrupted(results.partial.as_ref())?;
     if a.check {
+        if shard.is_some() {
+            println!("check: judged on this shard's trials only; merge the parts and check those");
+        }
         report_check(&check(&scenario, &results))?;
     }
     Ok(())
 }
 
 /// After an interrupted campaign has written what finished: say so and exit non-zero.
-fn interrupted(partial: Option<&crate::report::PartialRun>) -> Result<()> {
+pub(crate) fn interrupted(partial: Option<&crate::report::PartialRun>) -> Result<()> {
     if let Some(p) = partial {
         bail!(
             "{}: {} of {} trials finished; the tables and any --out file hold only those \
@@ -278,6 +329,7 @@ fn run_with_baselines(
 fn run_suite(a: RunArgs) -> Result<()> {
     let suite = crate::suite::Suite::load(&a.scenario)?;
     if a.seed.is_some()
+        || a.shard.is_some()
         || a.baselines
         || !a.with.is_empty()
         || a.record.is_some()
@@ -285,7 +337,7 @@ fn run_suite(a: RunArgs) -> Result<()> {
         || a.connect.is_some()
     {
         bail!(
-            "{} is a suite: its members set their own seeds; --seed, --baselines, --with and recording apply to single scenarios",
+            "{} is a suite: its members set their own seeds; --seed, --shard, --baselines, --with and recording apply to single scenarios",
             a.scenario.display()
         );
     }
@@ -299,6 +351,7 @@ fn run_suite(a: RunArgs) -> Result<()> {
         seed: 0,
         progress: !a.quiet,
         threads: a.threads,
+        shard: None,
     };
     let results = crate::suite::run_suite(&suite, a.trials, &opts)?;
     println!("{}", crate::suite::suite_table(&suite, &results));

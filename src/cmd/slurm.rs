@@ -1,0 +1,218 @@
+//! `sonotwin slurm SCENARIO --trials N [--tasks T] [--submit]`: writes a Slurm job array (and a
+//! Kubernetes Indexed Job) that runs the campaign in shards, plus the dependent merge job; with
+//! `--submit`, submits them with `sbatch`. See [`crate::cluster`].
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{bail, Context, Result};
+
+use crate::cluster::{
+    check_sbatch_value, default_tasks, ArrayJob, FEW_TRIALS_PER_TASK, MAX_ARRAY_TASKS,
+};
+use crate::scenario::Scenario;
+use crate::shard::Shard;
+
+#[derive(clap::Args)]
+pub struct SlurmArgs {
+    /// Scenario file (TOML).
+    pub scenario: PathBuf,
+    /// Trials of the whole campaign (default: the scenario's).
+    #[arg(long)]
+    pub trials: Option<u32>,
+    /// Campaign seed (default: the scenario's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Array tasks, one shard each (default: about 500 trials per task).
+    #[arg(long)]
+    pub tasks: Option<u32>,
+    /// CPUs per task (the shard's worker threads).
+    #[arg(long, default_value_t = 1)]
+    pub cpus: u32,
+    /// Slurm partition (`#SBATCH --partition`).
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Time limit per task (`#SBATCH --time`, e.g. 02:00:00).
+    #[arg(long)]
+    pub time: Option<String>,
+    /// A further `#SBATCH` option for both jobs, e.g. --sbatch-arg=--qos=short (repeatable).
+    #[arg(long = "sbatch-arg", value_name = "OPTION", allow_hyphen_values = true)]
+    pub sbatch_args: Vec<String>,
+    /// Folder for the scripts, logs/ and parts/ (default: slurm-NAME-seedS); must be new or
+    /// empty.
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    /// The sonotwin binary the tasks run (default: this one), on the cluster's shared file
+    /// system.
+    #[arg(long)]
+    pub bin: Option<PathBuf>,
+    /// Container image for the Kubernetes manifest.
+    #[arg(long, default_value = "sonotwin:latest")]
+    pub image: String,
+    /// Submit the array and the merge job with `sbatch`.
+    #[arg(long)]
+    pub submit: bool,
+}
+
+pub fn run(a: SlurmArgs) -> Result<()> {
+    // Everything is checked before the first file is written.
+    let scenario = Scenario::load(&a.scenario)?;
+    let trials = a.trials.unwrap_or(scenario.trials);
+    crate::campaign::validate_trials("--trials", trials)?;
+    let seed = a.seed.unwrap_or(scenario.seed);
+    let tasks = a.tasks.unwrap_or_else(|| default_tasks(trials));
+    if tasks > MAX_ARRAY_TASKS {
+        bail!(
+            "--tasks {tasks}: expected at most {MAX_ARRAY_TASKS} (Slurm's default MaxArraySize \
+             is 1001); give each task more trials"
+        );
+    }
+    Shard::new("--tasks", 0, tasks)?.check_trials("--tasks", trials)?;
+    if a.cpus == 0 {
+        bail!("--cpus 0: expected at least 1 CPU per task");
+    }
+    for (what, v) in [("--partition", &a.partition), ("--time", &a.time)] {
+        if let Some(v) = v {
+            check_sbatch_value(what, v).map_err(anyhow::Error::msg)?;
+        }
+    }
+    for v in &a.sbatch_args {
+        check_sbatch_value("--sbatch-arg", v).map_err(anyhow::Error::msg)?;
+        if !v.starts_with("--") {
+            bail!("--sbatch-arg {v:?}: expected a long sbatch option, e.g. --qos=short");
+        }
+    }
+    let scenario_abs = std::fs::canonicalize(&a.scenario)
+        .with_context(|| format!("cannot resolve {}", a.scenario.display()))?;
+    let bin = match &a.bin {
+        Some(b) => std::fs::canonicalize(b)
+            .with_context(|| format!("--bin {}: no such file", b.display()))?,
+        None => std::env::current_exe().context("cannot tell where this sonotwin binary is")?,
+    };
+    let dir = a
+        .dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("slurm-{}-seed{seed}", scenario.name)));
+    prepare_dir(&dir)?;
+    let dir = std::fs::canonicalize(&dir)?;
+    let job = ArrayJob {
+        name: scenario.name.clone(),
+        seed,
+        trials,
+        tasks,
+        cpus_per_task: a.cpus,
+        bin,
+        scenario: scenario_abs,
+        dir: dir.clone(),
+        scenario_in_image: a.scenario.display().to_string(),
+        partition: a.partition.clone(),
+        time: a.time.clone(),
+        sbatch_args: a.sbatch_args.clone(),
+        image: a.image.clone(),
+    };
+    for sub in ["parts", "logs"] {
+        std::fs::create_dir_all(dir.join(sub))
+            .with_context(|| format!("cannot create {}", dir.join(sub).display()))?;
+    }
+    for (name, text, exec) in job.files() {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
+        if exec {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755))?;
+        }
+    }
+    let per = trials.div_ceil(tasks);
+    println!(
+        "{}: {trials} trials of `{}` (seed {seed}) as {tasks} array tasks of up to {per} trials, \
+         {} CPU(s) each",
+        dir.display(),
+        scenario.name,
+        a.cpus
+    );
+    println!("  array.sbatch      the job array (task I runs shard I/{tasks})");
+    println!("  merge.sbatch      the merge job: parts/ -> results.json");
+    println!("  submit.sh         submits both (the merge waits for every task: afterany)");
+    println!("  indexed-job.yaml  the same shards as a Kubernetes Indexed Job");
+    if per < FEW_TRIALS_PER_TASK && tasks > 1 {
+        println!(
+            "note: {per} trials per task; schedulers limit how fast jobs start, so tasks of \
+             hundreds of trials use a cluster better (fewer --tasks)"
+        );
+    }
+    if a.submit {
+        submit(&dir)?;
+    } else {
+        println!("submit: {}", dir.join("submit.sh").display());
+    }
+    Ok(())
+}
+
+/// Creates `dir`, or accepts it when it exists and is empty; anything already in it is the
+/// user's and is not overwritten.
+fn prepare_dir(dir: &Path) -> Result<()> {
+    match std::fs::read_dir(dir) {
+        Ok(mut entries) => {
+            if entries.next().is_some() {
+                bail!(
+                    "--dir {}: exists and is not empty; name a new folder (nothing in it is \
+                     overwritten)",
+                    dir.display()
+                );
+            }
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => std::fs::create_dir_all(dir)
+            .with_context(|| format!("--dir {}: cannot create it", dir.display())),
+        Err(e) => Err(e).with_context(|| format!("--dir {}: cannot read it", dir.display())),
+    }
+}
+
+/// `sbatch --parsable`, returning the job id.
+fn sbatch(args: &[&str], dir: &Path) -> Result<String> {
+    let out = Command::new("sbatch")
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "cannot run sbatch ({e}): is this a Slurm submit host? The scripts are in {}; \
+                 submit them there with submit.sh",
+                dir.display()
+            )
+        })?;
+    if !out.status.success() {
+        bail!(
+            "sbatch {} failed: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let id = text.trim().split(';').next().unwrap_or("").to_string();
+    if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit()) {
+        bail!(
+            "sbatch {} printed {text:?}, expected a job id",
+            args.join(" ")
+        );
+    }
+    Ok(id)
+}
+
+fn submit(dir: &Path) -> Result<()> {
+    let array = sbatch(&["--parsable", "array.sbatch"], dir)?;
+    let dep = format!("--dependency=afterany:{array}");
+    let merge = sbatch(&["--parsable", &dep, "merge.sbatch"], dir).with_context(|| {
+        format!(
+            "the array is submitted as job {array}; submit the merge by hand: \
+             cd {} && sbatch {dep} merge.sbatch",
+            dir.display()
+        )
+    })?;
+    println!("submitted: array job {array}, merge job {merge}");
+    println!(
+        "watch: squeue -j {array},{merge}; results: {}",
+        dir.join("results.json").display()
+    );
+    Ok(())
+}

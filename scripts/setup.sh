@@ -7,9 +7,10 @@
 #   - libtorch 2.11.0 for tch 0.24 (the `worldmodel` crate: world model and learned policy)
 #   - the interop readers (scripts/install_interop.sh): urdfdom's check_urdf (apt) and a venv with
 #     Pinocchio, MuJoCo, safetensors, numpy and jsonschema, pinned (tests/interop_*.rs)
+#   - Slurm and munge (apt; scripts/install_slurm.sh): the one-node cluster of tests/slurm.rs
 set -euo pipefail
 cd "$(dirname "$0")/.."
-for s in install_mujoco.sh install_libtorch.sh install_vendor_sdk.sh install_rerun.sh install_interop.sh; do
+for s in install_mujoco.sh install_libtorch.sh install_vendor_sdk.sh install_rerun.sh install_interop.sh install_slurm.sh; do
   if [ -x "scripts/$s" ]; then
     "scripts/$s" >/dev/null
   fi

@@ -95,15 +95,15 @@ fn shards_merged_equal_the_single_run_and_a_missing_shard_is_rerun_by_the_printe
     );
     // Run exactly that command, as a user pastes it, inside a Slurm array task's environment
     // that says otherwise: the printed --shard wins over the environment.
-    let status = Command::new("sh")
+    let rerun = Command::new("sh")
         .arg("-c")
         .arg(command.replacen("sonotwin", env!("CARGO_BIN_EXE_sonotwin"), 1) + " --quiet")
         .env("SLURM_ARRAY_TASK_ID", "0")
         .env("SLURM_ARRAY_TASK_COUNT", "3")
         .env_remove("RUST_LOG")
-        .status()
+        .output()
         .unwrap();
-    assert!(status.success(), "{command}");
+    assert!(rerun.status.success(), "{command}: {}", text(&rerun.stderr));
     let said = run_ok(&["merge", path(&parts), "--out", path(&merged)]);
     assert!(
         said.contains("merged 3 parts of 3 shard(s): 12 trials"),
@@ -318,8 +318,27 @@ fn slurm_writes_the_array_the_merge_job_and_an_indexed_job_and_keeps_what_was_th
         text(&out.stderr)
     );
     assert_eq!(std::fs::read(job.join("array.sbatch")).unwrap(), before);
-    // Bad values are refused before any file is written.
+    // --estimate measures a few trials here and projects; --dry-run writes nothing.
     let other = dir.path().join("other");
+    let said = run_ok(&[
+        "slurm",
+        SCENARIO,
+        "--trials",
+        "1000",
+        "--estimate",
+        "2",
+        "--dry-run",
+        "--dir",
+        path(&other),
+    ]);
+    assert!(
+        said.contains("measured: 2 trials of `carotid` on one thread"),
+        "{said}"
+    );
+    assert!(said.contains("| 1000 trials | 100000 trials"), "{said}");
+    assert!(said.contains("dry run: would write"), "{said}");
+    assert!(!other.exists());
+    // Bad values are refused before any file is written.
     for (args, expected) in [
         (vec!["--tasks", "0"], "expected at least 1"),
         (

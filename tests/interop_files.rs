@@ -162,6 +162,20 @@ fn results_of_sonotwin_run_validate_against_the_json_schema() {
     let mut older = results.clone();
     older.as_object_mut().unwrap().remove("partial");
     older.as_object_mut().unwrap().remove("schema_version");
+    older.as_object_mut().unwrap().remove("scenario_hash");
+    for t in older["trials"].as_array_mut().unwrap() {
+        t.as_object_mut().unwrap().remove("sim_time_s");
+    }
+    // A shard's part file (`run --shard 1/2`).
+    assert!(
+        results["scenario_hash"].is_string(),
+        "the writer names its scenario"
+    );
+    let mut sharded = results.clone();
+    sharded["shard"] = serde_json::json!({
+        "index": 1, "count": 2, "trials_total": 4, "first_trial": 2, "end_trial": 4,
+        "scenario_file": "scenarios/tiny.toml"
+    });
 
     // Invalid ones the schema must refuse.
     let mut no_trials = results.clone();
@@ -172,6 +186,10 @@ fn results_of_sonotwin_run_validate_against_the_json_schema() {
     bad_partial["partial"] = serde_json::json!({"trials_requested": "4"});
     let mut extra_key = results.clone();
     extra_key["sucess_rate"] = 1.0.into();
+    let mut bad_hash = results.clone();
+    bad_hash["scenario_hash"] = "not-a-sha256".into();
+    let mut bad_shard = sharded.clone();
+    bad_shard["shard"]["count"] = 0.into();
     let mut bad_axes = results.clone();
     bad_axes["trials"][0]["outcome"]["axis_counts"] = serde_json::json!([1, 2, 3]);
 
@@ -182,6 +200,9 @@ fn results_of_sonotwin_run_validate_against_the_json_schema() {
         write_json(&d.join("partial.json"), &partial),
         write_json(&d.join("versioned.json"), &versioned),
         write_json(&d.join("older.json"), &older),
+        write_json(&d.join("sharded.json"), &sharded),
+        write_json(&d.join("bad_hash.invalid.json"), &bad_hash),
+        write_json(&d.join("bad_shard.invalid.json"), &bad_shard),
         write_json(&d.join("no_trials.invalid.json"), &no_trials),
         write_json(&d.join("bad_end.invalid.json"), &bad_end),
         write_json(&d.join("bad_partial.invalid.json"), &bad_partial),

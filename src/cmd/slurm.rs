@@ -52,6 +52,89 @@ pub struct SlurmArgs {
     /// Submit the array and the merge job with `sbatch`.
     #[arg(long)]
     pub submit: bool,
+    /// First run this many of the campaign's trials on one thread here, and print the
+    /// measured trials per second per core with what the campaign (and a 10^5-trial one) costs
+    /// on 1, 16 and 1000 such cores: a guide for --tasks and --time.
+    #[arg(long, value_name = "TRIALS")]
+    pub estimate: Option<u32>,
+    /// Check and (with --estimate) measure, but write no file.
+    #[arg(long, conflicts_with = "submit")]
+    pub dry_run: bool,
+}
+
+/// Trials per second per core, measured on `sample` of the campaign's trials on one thread.
+fn estimate(scenario: &Scenario, sample: u32, seed: u64, trials: u32, tasks: u32) -> Result<()> {
+    crate::campaign::validate_trials("--estimate", sample)?;
+    let opts = crate::campaign::CampaignOptions {
+        trials: sample.min(trials),
+        seed,
+        progress: true,
+        threads: 1,
+        shard: None,
+    };
+    let r = crate::campaign::run_campaign(scenario, &opts)?;
+    let n = r.trials.len().max(1) as f64;
+    let per_trial_s = r.wall_time_s / n;
+    println!(
+        "measured: {} trials of `{}` on one thread in {:.1} s: {:.3} s per trial, {:.2} trials/s \
+         per core",
+        r.trials.len(),
+        scenario.name,
+        r.wall_time_s,
+        per_trial_s,
+        1.0 / per_trial_s.max(1e-12)
+    );
+    println!("{}", cost_table(per_trial_s, trials));
+    let per_task = trials.div_ceil(tasks);
+    println!(
+        "each of the {tasks} tasks: up to {per_task} trials, ~{} on one such CPU (give --time a \
+         margin: cluster cores differ)",
+        duration(f64::from(per_task) * per_trial_s)
+    );
+    Ok(())
+}
+
+/// Projected wall time of `trials` (and of 10^5) on 1, 16 and 1000 cores at `per_trial_s` each:
+/// the per-core rate times the cores, never below one trial's time; no queueing counted.
+pub fn cost_table(per_trial_s: f64, trials: u32) -> String {
+    const BIG: u32 = 100_000;
+    let sizes: Vec<u32> = if trials == BIG {
+        vec![BIG]
+    } else {
+        vec![trials, BIG]
+    };
+    let rows: Vec<Vec<String>> = [1u32, 16, 1000]
+        .iter()
+        .map(|&cores| {
+            let t = |n: u32| (f64::from(n) / f64::from(cores)).ceil().max(1.0) * per_trial_s;
+            let mut row = vec![cores.to_string()];
+            row.extend(sizes.iter().map(|&n| duration(t(n))));
+            row
+        })
+        .collect();
+    let headers: Vec<String> = std::iter::once("Cores".to_string())
+        .chain(sizes.iter().map(|n| format!("{n} trials")))
+        .collect();
+    let headers: Vec<&str> = headers.iter().map(String::as_str).collect();
+    format!(
+        "projected from the measured per-core rate (cores as fast as this one, no queueing; \
+         10^5 trials = {:.1} core-hours):\n{}",
+        f64::from(BIG) * per_trial_s / 3600.0,
+        crate::report::table(&headers, &rows)
+    )
+}
+
+/// `s` seconds for people: 42 s, 3.5 min, 2.1 h.
+fn duration(s: f64) -> String {
+    if s < 10.0 {
+        format!("{s:.1} s")
+    } else if s < 120.0 {
+        format!("{s:.0} s")
+    } else if s < 7200.0 {
+        format!("{:.1} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
+    }
 }
 
 pub fn run(a: SlurmArgs) -> Result<()> {
@@ -93,6 +176,20 @@ pub fn run(a: SlurmArgs) -> Result<()> {
         .dir
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("slurm-{}-seed{seed}", scenario.name)));
+    if !a.dry_run {
+        refuse_non_empty(&dir)?;
+    }
+    if let Some(sample) = a.estimate {
+        estimate(&scenario, sample, seed, trials, tasks)?;
+    }
+    if a.dry_run {
+        println!(
+            "dry run: would write {} with {tasks} array tasks of up to {} trials",
+            dir.display(),
+            trials.div_ceil(tasks)
+        );
+        return Ok(());
+    }
     prepare_dir(&dir)?;
     let dir = std::fs::canonicalize(&dir)?;
     let job = ArrayJob {
@@ -148,9 +245,8 @@ pub fn run(a: SlurmArgs) -> Result<()> {
     Ok(())
 }
 
-/// Creates `dir`, or accepts it when it exists and is empty; anything already in it is the
-/// user's and is not overwritten.
-fn prepare_dir(dir: &Path) -> Result<()> {
+/// Refuses a `dir` that holds anything: it is the user's and is not overwritten.
+fn refuse_non_empty(dir: &Path) -> Result<()> {
     match std::fs::read_dir(dir) {
         Ok(mut entries) => {
             if entries.next().is_some() {
@@ -162,10 +258,19 @@ fn prepare_dir(dir: &Path) -> Result<()> {
             }
             Ok(())
         }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => std::fs::create_dir_all(dir)
-            .with_context(|| format!("--dir {}: cannot create it", dir.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+            bail!("--dir {}: is a file; expected a folder", dir.display())
+        }
         Err(e) => Err(e).with_context(|| format!("--dir {}: cannot read it", dir.display())),
     }
+}
+
+/// Creates `dir` (checked by [`refuse_non_empty`] before any work).
+fn prepare_dir(dir: &Path) -> Result<()> {
+    refuse_non_empty(dir)?;
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("--dir {}: cannot create it", dir.display()))
 }
 
 /// `sbatch --parsable`, returning the job id.
@@ -215,4 +320,36 @@ fn submit(dir: &Path) -> Result<()> {
         dir.join("results.json").display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cost_table_divides_the_per_core_time_by_the_cores_down_to_one_trial() {
+        // 0.2 s per trial: 2000 trials are 400 s on one core, 25 s on 16, 0.4 s on 1000
+        // (two trials each); 10^5 are 20000 s = 5.6 h on one core.
+        let t = cost_table(0.2, 2000);
+        assert!(t.contains("10^5 trials = 5.6 core-hours"), "{t}");
+        let row = |cores: &str| {
+            t.lines()
+                .find(|l| l.split('|').next().map(str::trim) == Some(cores))
+                .unwrap_or_else(|| panic!("no row {cores} in {t}"))
+                .to_string()
+        };
+        assert!(
+            row("1").contains("6.7 min") && row("1").contains("5.6 h"),
+            "{t}"
+        );
+        assert!(
+            row("16").contains("25 s") && row("16").contains("20.8 min"),
+            "{t}"
+        );
+        assert!(
+            row("1000").contains("0.4 s") && row("1000").contains("20 s"),
+            "{t}"
+        );
+        assert_eq!(cost_table(0.2, 100_000).matches("100000 trials").count(), 1);
+    }
 }

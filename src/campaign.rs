@@ -172,6 +172,7 @@ pub fn run_campaign_recorded(
         first_trial: indices.start,
         end_trial: indices.end,
         scenario_file: scenario.source.as_ref().map(|p| p.display().to_string()),
+        cpu: crate::report::cpu_model(),
     });
     Ok(results)
 }

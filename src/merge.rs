@@ -98,6 +98,8 @@ pub struct Merged {
     pub parts: usize,
     /// The shard count of the parts (the first part's where they differ).
     pub shards: u32,
+    /// The CPU models the parts ran on, each once, in the order first met.
+    pub cpus: Vec<String>,
 }
 
 /// Merges `parts` (each with the file it came from). See the module docs for what is checked.
@@ -130,6 +132,7 @@ pub fn merge(parts: Vec<(PathBuf, CampaignResults)>) -> Result<Merged, MergeErro
     let mut safety_limits: Option<(f64, f64, PathBuf)> = None;
     let mut by_trial: BTreeMap<u32, (usize, TrialRecord)> = BTreeMap::new();
     let mut wall_time_s = 0.0;
+    let mut cpus: Vec<String> = Vec::new();
     let n_parts = parts.len();
     let paths: Vec<PathBuf> = parts.iter().map(|(p, _)| p.clone()).collect();
     for (k, (path, part)) in parts.into_iter().enumerate() {
@@ -210,6 +213,11 @@ pub fn merge(parts: Vec<(PathBuf, CampaignResults)>) -> Result<Merged, MergeErro
             }
         }
         wall_time_s += part.wall_time_s;
+        if let Some(cpu) = &shard.cpu {
+            if !cpus.contains(cpu) {
+                cpus.push(cpu.clone());
+            }
+        }
         for t in part.trials {
             if !(shard.first_trial..shard.end_trial).contains(&t.trial) {
                 return Err(MergeError::OutsideShard {
@@ -250,6 +258,7 @@ pub fn merge(parts: Vec<(PathBuf, CampaignResults)>) -> Result<Merged, MergeErro
         results: header.results(trials, wall_time_s, None),
         parts: n_parts,
         shards: first_shard.count,
+        cpus,
     })
 }
 
@@ -382,6 +391,7 @@ mod tests {
             first_trial: range.start,
             end_trial: range.end,
             scenario_file: Some("scenarios/c.toml".into()),
+            cpu: Some(format!("cpu {}", index % 2)),
         });
         (PathBuf::from(format!("parts/shard-{index}.json")), r)
     }
@@ -391,6 +401,7 @@ mod tests {
         let m = merge(vec![part(2, 3, 10), part(0, 3, 10), part(1, 3, 10)]).unwrap();
         let r = &m.results;
         assert_eq!((m.parts, m.shards), (3, 3));
+        assert_eq!(m.cpus, vec!["cpu 0".to_string(), "cpu 1".to_string()]);
         assert_eq!(
             r.trials.iter().map(|t| t.trial).collect::<Vec<_>>(),
             (0..10).collect::<Vec<_>>()

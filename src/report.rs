@@ -154,6 +154,19 @@ pub struct ShardPart {
     pub end_trial: u32,
     /// The scenario file as the run was given it, for the rerun command `merge` prints.
     pub scenario_file: Option<String>,
+    /// The CPU model the shard ran on (`/proc/cpuinfo`'s model name): learned models'
+    /// arithmetic follows the CPU's instruction set, so `merge` says when parts ran on several.
+    #[serde(default)]
+    pub cpu: Option<String>,
+}
+
+/// This machine's CPU model, as `/proc/cpuinfo` names it (`None` where it cannot be read).
+pub fn cpu_model() -> Option<String> {
+    let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    info.lines()
+        .find_map(|l| l.strip_prefix("model name")?.split_once(':'))
+        .map(|(_, v)| v.trim().to_string())
+        .filter(|v| !v.is_empty())
 }
 
 impl ShardPart {

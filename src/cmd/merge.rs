@@ -58,6 +58,16 @@ pub fn run(a: MergeArgs) -> Result<()> {
         merged.results.scenario,
         merged.results.seed
     );
+    if merged.cpus.len() > 1 {
+        println!(
+            "note: the parts ran on {} CPU models ({}). Learned models' arithmetic (MKL, \
+             oneDNN) picks its kernels by the CPU's instruction set, so records of a learned \
+             policy or imager may differ in the last digits from a run on one model; pin the \
+             array to one CPU type (--sbatch-arg=--constraint=...) to compare them bit for bit",
+            merged.cpus.len(),
+            merged.cpus.join("; ")
+        );
+    }
     crate::cmd::run::print_results(&merged.results);
     if let Some(out) = &out {
         out.write_json(&merged.results)?;

@@ -1,7 +1,5 @@
 //! The loaded arm: chain, limits, link geometry, and the tool stack at the flange.
 
-use std::path::Path;
-
 use nalgebra::{Isometry3, Unit, Vector3};
 
 use crate::error::ModelError;
@@ -119,35 +117,6 @@ impl KinematicModel {
             tool,
             probe_face,
         }
-    }
-
-    /// The shipped RM65-B with F/T sensor and probe (`robot_models/rm65b/rm65b.urdf`).
-    pub fn rm65b() -> Result<KinematicModel, ModelError> {
-        Self::from_urdf_str(RM65B_URDF)
-    }
-
-    pub fn from_urdf_str(urdf: &str) -> Result<KinematicModel, ModelError> {
-        // Sonotwin's extensions and the checks urdf-rs would only report without the joint's
-        // name come first.
-        let ext = crate::urdf_load::read_extensions(urdf)?;
-        let robot = urdf_rs::read_from_string(urdf).map_err(|e| ModelError::Parse {
-            detail: e.to_string(),
-        })?;
-        crate::urdf_load::load(&robot, &ext)
-    }
-
-    pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<KinematicModel, ModelError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_urdf_str(&text).map_err(|e| match e {
-            ModelError::Parse { detail } => ModelError::Parse {
-                detail: format!("{}: {detail}", path.display()),
-            },
-            other => other,
-        })
     }
 
     /// The URDF robot name.

@@ -2,6 +2,7 @@
 //! base-to-probe chain into six movable joints with fixed transforms between them.
 
 use std::collections::HashMap;
+use std::path::Path;
 
 use nalgebra::{Isometry3, Matrix3, Translation3, Unit, UnitQuaternion, Vector3};
 
@@ -10,7 +11,7 @@ use crate::frames::LinkId;
 use crate::geometry::{LinkShape, ProbeFace, RigidInertia, Shape};
 use crate::model::{
     ChainJoint, JointLimit, KinematicModel, LinkInfo, LinkPlacement, DOF, FLANGE_LINK, PROBE_LINK,
-    SENSOR_LINK,
+    RM65B_URDF, SENSOR_LINK,
 };
 
 /// Name of the collision element that defines the probe face footprint.
@@ -702,4 +703,37 @@ fn find_probe_face(
         }
     }
     Ok(None)
+}
+
+/// The constructors from URDF text live beside the loader, so that the model's own module does
+/// not import the loader that imports it.
+impl KinematicModel {
+    /// The shipped RM65-B with F/T sensor and probe (`robot_models/rm65b/rm65b.urdf`).
+    pub fn rm65b() -> Result<KinematicModel, ModelError> {
+        Self::from_urdf_str(RM65B_URDF)
+    }
+
+    pub fn from_urdf_str(urdf: &str) -> Result<KinematicModel, ModelError> {
+        // Sonotwin's extensions and the checks urdf-rs would only report without the joint's
+        // name come first.
+        let ext = read_extensions(urdf)?;
+        let robot = urdf_rs::read_from_string(urdf).map_err(|e| ModelError::Parse {
+            detail: e.to_string(),
+        })?;
+        load(&robot, &ext)
+    }
+
+    pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<KinematicModel, ModelError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_urdf_str(&text).map_err(|e| match e {
+            ModelError::Parse { detail } => ModelError::Parse {
+                detail: format!("{}: {detail}", path.display()),
+            },
+            other => other,
+        })
+    }
 }

@@ -3,10 +3,10 @@
 use serde::{Deserialize, Serialize};
 
 use crate::collision_world::RapierPipeline;
+use crate::engine::PhysicsEngine;
 use crate::error::SimError;
 use crate::ft_sensor::FtConfig;
 use crate::mjcf::MujocoConfig;
-use crate::physics::PhysicsEngine;
 use crate::servo::ServoConfig;
 
 /// What happens to a streamed joint target outside the joint limits.

@@ -2,7 +2,7 @@
 
 use thiserror::Error;
 
-use crate::physics::PhysicsEngine;
+use crate::engine::PhysicsEngine;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SimError {

@@ -12,8 +12,9 @@ use controllers::Wrench;
 use nalgebra::Vector3;
 use robot_models::{FrameId, FrameMotion, KinematicModel, RigidInertia, SegmentPoses, DOF};
 
+use crate::engine::PhysicsEngine;
 use crate::ft_sensor::tool_wrench_in_sensor;
-use crate::physics::{JointCommand, JointState, PhysicsBackend, PhysicsEngine};
+use crate::physics::{JointCommand, JointState, PhysicsBackend};
 
 pub(crate) struct KinematicBackend {
     model: Arc<KinematicModel>,

@@ -14,11 +14,13 @@
 //! forces of hundreds of newtons; the tissue's compliance is what sets the contact force, and
 //! the servo model is cheap (measurements.md). rapier does what it is best at: collisions.
 
+mod backend;
 mod collision_world;
 mod compliant_box;
 mod config;
 mod contact;
 mod convert;
+mod engine;
 mod error;
 mod ft_sensor;
 mod imager;
@@ -33,17 +35,19 @@ pub mod scripted;
 mod servo;
 mod twin;
 
+pub use backend::build_backend;
 pub use collision_world::{Collision, Obstacle, ObstacleKind, RapierPipeline};
 pub use compliant_box::{CompliantBox, CompliantBoxConfig};
 pub use config::{CollisionConfig, LimitPolicy, StreamConfig, TwinConfig};
 pub use contact::{ContactModel, ContactOutput, NoContact};
+pub use engine::PhysicsEngine;
 pub use error::SimError;
 pub use ft_sensor::{tool_wrench_in_sensor, FtConfig, FtSensorModel};
 pub use imager::BModeImager;
 pub use judge::PhantomJudge;
 pub use mjcf::{Feedforward, MujocoConfig};
 pub use phantom_contact::PhantomContact;
-pub use physics::{build_backend, JointCommand, JointState, PhysicsBackend, PhysicsEngine};
+pub use physics::{JointCommand, JointState, PhysicsBackend};
 pub use ports::{ports, share, SharedTwin, SimArm, SimClock, SimFt};
 pub use servo::ServoConfig;
 pub use twin::{StepProfile, StreamOutcome, Twin, TwinStats};

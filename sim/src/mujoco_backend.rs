@@ -30,11 +30,12 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use robot_models::{FrameId, FrameMotion, KinematicModel, SegmentPoses, DOF};
 
 use crate::config::TwinConfig;
+use crate::engine::PhysicsEngine;
 use crate::error::SimError;
 use crate::mjcf::{
     self, Feedforward, JointGains, MjcfWorld, FT_FORCE_SENSOR, FT_TORQUE_SENSOR, TOOL_BODY,
 };
-use crate::physics::{JointCommand, JointState, PhysicsBackend, PhysicsEngine};
+use crate::physics::{JointCommand, JointState, PhysicsBackend};
 
 static LOG_HOOK: Once = Once::new();
 

@@ -1,4 +1,6 @@
-//! The physics backend seam: what an engine must do for the twin, and which engine runs.
+//! The physics backend seam: what an engine must do for the twin ([`PhysicsBackend`]). Which
+//! engine runs is [`PhysicsEngine`] (`engine.rs`); [`crate::build_backend`] (`backend.rs`) builds
+//! the one a configuration names.
 //!
 //! The twin's joint servo model ([`crate::ServoConfig`]) is the arm controller: it screens the
 //! streamed targets, interpolates them and limits speed and acceleration, and yields a joint
@@ -15,42 +17,10 @@
 //! Everything else (stream rules, contact models, the F/T device model, collisions, ports) lives
 //! in the twin and does not know which engine runs.
 
-use std::sync::Arc;
-
 use controllers::Wrench;
-use robot_models::{FrameMotion, KinematicModel, SegmentPoses, DOF};
-use serde::{Deserialize, Serialize};
+use robot_models::{FrameMotion, SegmentPoses, DOF};
 
-use crate::config::TwinConfig;
-use crate::error::SimError;
-use crate::kinematic_backend::KinematicBackend;
-use crate::mujoco_backend::MujocoBackend;
-
-/// Which engine moves the arm (`physics = "rapier" | "mujoco"` in TOML).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PhysicsEngine {
-    /// Servo-driven kinematic links, tissue-model dynamics, rapier collisions.
-    #[default]
-    Rapier,
-    /// A MuJoCo 3.17 multibody tracking the servo reference.
-    Mujoco,
-}
-
-impl PhysicsEngine {
-    pub fn name(self) -> &'static str {
-        match self {
-            PhysicsEngine::Rapier => "rapier",
-            PhysicsEngine::Mujoco => "mujoco",
-        }
-    }
-}
-
-impl std::fmt::Display for PhysicsEngine {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
+use crate::engine::PhysicsEngine;
 
 /// Positions, velocities and accelerations of the six joints.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -119,18 +89,4 @@ pub trait PhysicsBackend {
     fn faults(&self) -> u64 {
         0
     }
-}
-
-/// The backend `config.physics` names, at rest at `q_rad` (what [`crate::Twin::new`] runs on;
-/// wrap it and hand it to [`crate::Twin::with_physics`] to intercept an engine).
-pub fn build_backend(
-    model: Arc<KinematicModel>,
-    config: &TwinConfig,
-    q_rad: &[f64; DOF],
-) -> Result<Box<dyn PhysicsBackend>, SimError> {
-    config.validate()?;
-    Ok(match config.physics {
-        PhysicsEngine::Rapier => Box::new(KinematicBackend::new(model, config.gravity_m_s2, q_rad)),
-        PhysicsEngine::Mujoco => Box::new(MujocoBackend::new(model, config, q_rad)?),
-    })
 }

@@ -15,12 +15,14 @@ use controllers::{StopKind, Wrench, WrenchSample};
 use nalgebra::{Isometry3, Vector3};
 use robot_models::{FrameMotion, KinematicModel, SegmentPoses, DOF};
 
+use crate::backend::build_backend;
 use crate::collision_world::{Collision, CollisionWorld, Obstacle};
 use crate::config::{LimitPolicy, TwinConfig};
 use crate::contact::{ContactModel, ContactOutput};
+use crate::engine::PhysicsEngine;
 use crate::error::SimError;
 use crate::ft_sensor::FtSensorModel;
-use crate::physics::{build_backend, JointCommand, JointState, PhysicsBackend, PhysicsEngine};
+use crate::physics::{JointCommand, JointState, PhysicsBackend};
 use crate::servo::JointServo;
 
 /// What became of one streamed frame.

@@ -9,7 +9,7 @@ use worldmodel::diffusion::Sampler;
 use worldmodel::eval_wm::{evaluate_wm, WmEvalConfig};
 use worldmodel::world_model::WorldModel;
 
-use super::train::{bar, load_dataset, set_threads};
+use super::training::{bar, load_dataset, set_threads};
 use crate::output::OutputPath;
 
 #[derive(Args, Debug)]

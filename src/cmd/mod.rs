@@ -13,4 +13,5 @@ pub mod serve;
 pub mod slurm;
 pub mod train;
 pub mod train_policy;
+pub mod training;
 pub mod visual;

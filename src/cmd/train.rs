@@ -5,13 +5,14 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use worldmodel::config::{CditConfig, VaeConfig};
-use worldmodel::data::Dataset;
 use worldmodel::pipeline::{self, OffsetMix, WmStart};
 use worldmodel::train::vae::VaeTrainConfig;
 use worldmodel::train::wm::WmTrainConfig;
 use worldmodel::train::Progress;
+
+use super::training::{bar, load_dataset, set_threads};
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
@@ -108,29 +109,6 @@ pub fn run(a: TrainArgs) -> Result<()> {
         TrainWhat::Policy(a) => super::train_policy::run(a),
         TrainWhat::Visual(a) => super::visual::train_visual(a),
     }
-}
-
-pub(crate) fn set_threads(n: i32) {
-    if n > 0 {
-        tch::set_num_threads(n);
-    }
-}
-
-pub(crate) fn load_dataset(path: &std::path::Path) -> Result<Dataset> {
-    Dataset::load(path).with_context(|| format!("loading dataset {}", path.display()))
-}
-
-/// A bar showing loss and samples/s.
-pub(crate) fn bar(total: u64, done: u64, what: &str) -> ProgressBar {
-    let pb = ProgressBar::new(total);
-    pb.set_style(
-        ProgressStyle::with_template(&format!(
-            "{what} {{bar:30}} {{pos}}/{{len}} {{msg}} [{{elapsed_precise}} < {{eta_precise}}]"
-        ))
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    pb.set_position(done);
-    pb
 }
 
 fn show(pb: &ProgressBar, p: &Progress) {

@@ -9,7 +9,7 @@ use worldmodel::pipeline::{new_policy, policy_data, policy_windows};
 use worldmodel::policy::{train_stage1, train_stage2, PolicyConfig, PolicyModel};
 use worldmodel::world_model::WorldModel;
 
-use super::train::{bar, load_dataset, set_threads};
+use super::training::{bar, load_dataset, set_threads};
 
 #[derive(Args, Debug)]
 pub struct PolicyArgs {

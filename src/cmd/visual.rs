@@ -211,7 +211,7 @@ pub fn train_visual(a: TrainVisualArgs) -> Result<()> {
     let bar = if a.quiet {
         ProgressBar::hidden()
     } else {
-        super::train::bar(0, 0, "train visual")
+        super::training::bar(0, 0, "train visual")
     };
     let mut ema = None::<f64>;
     let report = train(&mut model, &refs, &cfg, &mut |p| {

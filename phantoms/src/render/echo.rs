@@ -2,7 +2,8 @@
 //! amplitude is attenuated and transmitted. Output: a complex (baseband) echo field.
 
 use super::psf::Tables;
-use super::scan::{reference_depth, Scratch};
+use super::scan::reference_depth;
+use super::scratch::Scratch;
 use super::ProbeConfig;
 use crate::anatomy::Group;
 use crate::material::{Material, MATERIAL_COUNT};

@@ -31,6 +31,7 @@
 mod echo;
 mod psf;
 mod scan;
+mod scratch;
 
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
@@ -219,7 +220,7 @@ pub struct LabelImage {
 pub struct BModeRenderer {
     cfg: ProbeConfig,
     tables: psf::Tables,
-    scratch: scan::Scratch,
+    scratch: scratch::Scratch,
 }
 
 impl BModeRenderer {
@@ -227,7 +228,7 @@ impl BModeRenderer {
     pub fn new(cfg: ProbeConfig) -> Result<BModeRenderer, PhantomError> {
         cfg.validate()?;
         let tables = psf::Tables::new(&cfg);
-        let scratch = scan::Scratch::new(&cfg, tables.pad);
+        let scratch = scratch::Scratch::new(&cfg, tables.pad);
         Ok(BModeRenderer {
             cfg,
             tables,

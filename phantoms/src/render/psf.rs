@@ -1,6 +1,6 @@
 //! Stage 3: point-spread function, envelope, time-gain compensation, log compression.
 
-use super::scan::Scratch;
+use super::scratch::Scratch;
 use super::{GrayImage, ProbeConfig};
 
 /// Display calibration: echo level (dB) that maps to full white before gain and TGC.

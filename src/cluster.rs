@@ -176,43 +176,43 @@ impl ArrayJob {
             .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
             .collect::<String>();
         format!(
-            "# The campaign `{name0}` (seed {seed}) as a Kubernetes Indexed Job, for clusters \
-without Slurm: {tasks} pods,\n\
-# each running one shard; the index comes from JOB_COMPLETION_INDEX and the count from\n\
-# SONOTWIN_SHARD_COUNT. The image must hold `sonotwin` on its PATH and the scenario under\n\
-# /sonotwin; the claim `sonotwin-results` collects the parts. When the Job completes, merge:\n\
-#   sonotwin merge /results/parts --out /results/results.json\n\
-# A failed index: rerun that shard with the command `sonotwin merge` prints.\n\
-apiVersion: batch/v1\n\
-kind: Job\n\
-metadata:\n\
-\x20 name: {name}\n\
-spec:\n\
-\x20 completions: {tasks}\n\
-\x20 parallelism: {tasks}\n\
-\x20 completionMode: Indexed\n\
-\x20 backoffLimit: {tasks}\n\
-\x20 template:\n\
-\x20   spec:\n\
-\x20     restartPolicy: Never\n\
-\x20     containers:\n\
-\x20       - name: shard\n\
-\x20         image: {image}\n\
-\x20         workingDir: /sonotwin\n\
-\x20         command: [\"/bin/sh\", \"-c\", {cmd}]\n\
-\x20         env:\n\
-\x20           - name: SONOTWIN_SHARD_COUNT\n\
-\x20             value: \"{tasks}\"\n\
-\x20         resources:\n\
-\x20           requests:\n\
-\x20             cpu: \"{cpus}\"\n\
-\x20         volumeMounts:\n\
-\x20           - name: results\n\
-\x20             mountPath: /results\n\
-\x20     volumes:\n\
-\x20       - name: results\n\
-\x20         persistentVolumeClaim:\n\
-\x20           claimName: sonotwin-results\n",
+            r#"# The campaign `{name0}` (seed {seed}) as a Kubernetes Indexed Job, for clusters without Slurm: {tasks} pods,
+# each running one shard; the index comes from JOB_COMPLETION_INDEX and the count from
+# SONOTWIN_SHARD_COUNT. The image must hold `sonotwin` on its PATH and the scenario under
+# /sonotwin; the claim `sonotwin-results` collects the parts. When the Job completes, merge:
+#   sonotwin merge /results/parts --out /results/results.json
+# A failed index: rerun that shard with the command `sonotwin merge` prints.
+apiVersion: batch/v1
+kind: Job
+metadata:
+  name: {name}
+spec:
+  completions: {tasks}
+  parallelism: {tasks}
+  completionMode: Indexed
+  backoffLimit: {tasks}
+  template:
+    spec:
+      restartPolicy: Never
+      containers:
+        - name: shard
+          image: {image}
+          workingDir: /sonotwin
+          command: ["/bin/sh", "-c", {cmd}]
+          env:
+            - name: SONOTWIN_SHARD_COUNT
+              value: "{tasks}"
+          resources:
+            requests:
+              cpu: "{cpus}"
+          volumeMounts:
+            - name: results
+              mountPath: /results
+      volumes:
+        - name: results
+          persistentVolumeClaim:
+            claimName: sonotwin-results
+"#,
             name0 = self.name,
             seed = self.seed,
             tasks = self.tasks,

@@ -194,10 +194,9 @@ impl LoopParts {
     }
 }
 
-/// A trial's outcome plus how much simulated time it covered.
+/// A trial's outcome (its record holds how much simulated time it covered).
 pub struct TrialRun {
     pub record: TrialRecord,
-    pub sim_time_s: f64,
 }
 
 /// Samples the start pose: a uniform offset from the first goal's pose in its probe frame, set
@@ -570,5 +569,5 @@ pub fn run_in_world(
     );
     record.safety = Some(safety);
     record.sim_time_s = sim_time_s;
-    Ok(TrialRun { record, sim_time_s })
+    Ok(TrialRun { record })
 }

@@ -30,6 +30,13 @@ fn run_ok(args: &[&str]) -> String {
     text(&out.stdout) + &text(&out.stderr)
 }
 
+/// `sonotwin ARGS`, which must fail: its stderr.
+fn refused(args: &[&str]) -> String {
+    let out = sonotwin(args);
+    assert!(!out.status.success(), "sonotwin {args:?} succeeded");
+    text(&out.stderr)
+}
+
 fn path(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
 }
@@ -70,9 +77,7 @@ fn shards_merged_equal_the_single_run_and_a_missing_shard_is_rerun_by_the_printe
     }
     let merged = dir.path().join("merged.json");
     // Shard 1 missing: the merge names it and prints the command that reruns it.
-    let out = sonotwin(&["merge", path(&parts), "--out", path(&merged)]);
-    assert!(!out.status.success());
-    let err = text(&out.stderr);
+    let err = refused(&["merge", path(&parts), "--out", path(&merged)]);
     assert!(
         err.contains("4 of the campaign's 12 trials are in no part"),
         "{err}"
@@ -192,11 +197,9 @@ fn bad_shards_and_bad_merges_are_refused_with_what_was_expected() {
         ("1/x", "--shard = \"1/x\": expected I/N"),
         ("0/7", "7 shards for 6 trials"),
     ] {
-        let out = sonotwin(&[
+        let err = refused(&[
             "run", SCENARIO, "--trials", "6", "--shard", shard, "--quiet",
         ]);
-        assert!(!out.status.success(), "{shard}");
-        let err = text(&out.stderr);
         assert!(err.contains(expected), "{shard}: {err}");
         assert!(!err.contains("panicked"), "{err}");
     }
@@ -226,20 +229,13 @@ fn bad_shards_and_bad_merges_are_refused_with_what_was_expected() {
         "--out",
         path(&p1),
     ]);
-    let out = sonotwin(&["merge", path(&p0), path(&p1)]);
-    assert!(!out.status.success());
-    let err = text(&out.stderr);
+    let err = refused(&["merge", path(&p0), path(&p1)]);
     assert!(err.contains("the seed is 7, but"), "{err}");
     assert!(err.contains("p1.json") && err.contains("p0.json"), "{err}");
     // --out over a part would lose it.
     let before = std::fs::read(&p0).unwrap();
-    let out = sonotwin(&["merge", path(&p0), "--out", path(&p0)]);
-    assert!(!out.status.success());
-    assert!(
-        text(&out.stderr).contains("is one of the parts"),
-        "{}",
-        text(&out.stderr)
-    );
+    let err = refused(&["merge", path(&p0), "--out", path(&p0)]);
+    assert!(err.contains("is one of the parts"), "{err}");
     assert_eq!(std::fs::read(&p0).unwrap(), before);
     // A whole campaign is not a part.
     let whole = dir.path().join("whole.json");
@@ -256,13 +252,8 @@ fn bad_shards_and_bad_merges_are_refused_with_what_was_expected() {
     assert!(text(&out.stderr).contains("holds a whole campaign, not a shard"));
     let empty = dir.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
-    let out = sonotwin(&["merge", path(&empty)]);
-    assert!(!out.status.success());
-    assert!(
-        text(&out.stderr).contains("no part files in"),
-        "{}",
-        text(&out.stderr)
-    );
+    let err = refused(&["merge", path(&empty)]);
+    assert!(err.contains("no part files in"), "{err}");
 }
 
 #[test]
@@ -310,13 +301,8 @@ fn slurm_writes_the_array_the_merge_job_and_an_indexed_job_and_keeps_what_was_th
     assert!(array.contains(scenario.to_str().unwrap()), "{array}");
     // A second run into the same folder would overwrite the first's: refused, files kept.
     let before = std::fs::read(job.join("array.sbatch")).unwrap();
-    let out = sonotwin(&["slurm", SCENARIO, "--tasks", "2", "--dir", path(&job)]);
-    assert!(!out.status.success());
-    assert!(
-        text(&out.stderr).contains("exists and is not empty"),
-        "{}",
-        text(&out.stderr)
-    );
+    let err = refused(&["slurm", SCENARIO, "--tasks", "2", "--dir", path(&job)]);
+    assert!(err.contains("exists and is not empty"), "{err}");
     assert_eq!(std::fs::read(job.join("array.sbatch")).unwrap(), before);
     // --estimate measures a few trials here and projects; --dry-run writes nothing.
     let other = dir.path().join("other");
@@ -357,13 +343,8 @@ fn slurm_writes_the_array_the_merge_job_and_an_indexed_job_and_keeps_what_was_th
     ] {
         let mut a = vec!["slurm", SCENARIO, "--dir", path(&other)];
         a.extend(args.iter().copied());
-        let out = sonotwin(&a);
-        assert!(!out.status.success(), "{args:?}");
-        assert!(
-            text(&out.stderr).contains(expected),
-            "{args:?}: {}",
-            text(&out.stderr)
-        );
+        let err = refused(&a);
+        assert!(err.contains(expected), "{args:?}: {err}");
         assert!(!other.exists(), "{args:?} wrote {}", other.display());
     }
 }

@@ -217,7 +217,7 @@ pub fn run(a: RunArgs) -> Result<()> {
 }
 
 /// After an interrupted campaign has written what finished: say so and exit non-zero.
-pub(crate) fn interrupted(partial: Option<&crate::report::PartialRun>) -> Result<()> {
+fn interrupted(partial: Option<&crate::report::PartialRun>) -> Result<()> {
     if let Some(p) = partial {
         bail!(
             "{}: {} of {} trials finished; the tables and any --out file hold only those \

@@ -427,8 +427,5 @@ pub fn run_link_trial(
         crate::report::TrialRecord::new(index, seed, subject, &ctx.goal_names, outcome);
     record.safety = Some(safety);
     record.sim_time_s = twin_time;
-    Ok(crate::trial::TrialRun {
-        record,
-        sim_time_s: twin_time,
-    })
+    Ok(crate::trial::TrialRun { record })
 }

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::Command;
 
 use cli_support::{sonotwin, text};
-use sonotwin::report::{read_results, CampaignResults};
+use scenarios::report::{read_results, CampaignResults};
 
 const SCENARIO: &str = "scenarios/carotid.toml";
 const TRIALS: &str = "12";

@@ -2,9 +2,10 @@
 //! policy -> results record.
 
 use controllers::episode::{EndReason, NoObserver};
-use sonotwin::policies::Adversary;
-use sonotwin::scenario::{PolicySpec, Scenario};
-use sonotwin::trial::{run_trial, CampaignContext};
+use faults::Adversary;
+use scenarios::run::run_trial;
+use scenarios::scenario::{PolicySpec, Scenario};
+use scenarios::trial::CampaignContext;
 
 fn scenario(file: &str) -> Scenario {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))

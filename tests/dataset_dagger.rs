@@ -7,10 +7,12 @@ use std::path::{Path, PathBuf};
 
 use controllers::seed::stream_seed;
 use controllers::{Axis, Bin, Decision, Observation, Policy, PortError};
-use sonotwin::dataset::{dagger, labelling_expert, record, DaggerConfig, DaggerPolicy, RecordSpec};
-use sonotwin::policies::ScriptedExpert;
-use sonotwin::scenario::Scenario;
-use sonotwin::trial::{build_world, CampaignContext};
+use scenarios::dataset::{
+    dagger, labelling_expert, record, DaggerConfig, DaggerPolicy, RecordSpec,
+};
+use scenarios::policies::ScriptedExpert;
+use scenarios::scenario::Scenario;
+use scenarios::trial::{build_world, CampaignContext};
 use worldmodel::data::{Dataset, Group, Split};
 
 fn learned_scenario() -> PathBuf {
@@ -157,7 +159,7 @@ fn a_learner_stop_away_from_the_goal_is_held_not_counted() {
     let mut s =
         Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/carotid.toml"))
             .unwrap();
-    s.subjects = sonotwin::scenario::SubjectSelection::Group("train".into());
+    s.subjects = scenarios::scenario::SubjectSelection::Group("train".into());
     s.episode.max_time_s = 3.0;
     // Well away from goal 1: never reached in 3 s of holding.
     s.start.min_goal_distance = 3.0;

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
-use sonotwin::dataset::{generate, GenerateConfig, SubjectChoice};
+use scenarios::dataset::{generate, GenerateConfig, SubjectChoice};
 use worldmodel::data::{Dataset, Group, Split};
 
 fn tiny(out: &Path, seed: u64) -> GenerateConfig {

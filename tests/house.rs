@@ -5,29 +5,11 @@
 //! read from its data path: no file in a circle can be understood, tested or moved without the
 //! others. Test modules (`#[cfg(test)] mod tests`) and comments do not count.
 //!
-//! Every library crate is free of circles. The application crate still has one, the
-//! scenario / faults / trial / report knot that issue 23's crate split takes apart: it is listed
-//! in [`KNOWN`], and the test fails if a circle appears anywhere else, or if that one grows.
+//! Every crate is free of circles, the application and the campaign engine included; the test
+//! fails on the first one that appears.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
-
-/// Files of the application's remaining circle (issue 23). Remove them as the split lands.
-const KNOWN: &[&str] = &[
-    "src/campaign.rs",
-    "src/faults.rs",
-    "src/faults/arm.rs",
-    "src/faults/contact.rs",
-    "src/faults/ft.rs",
-    "src/faults/link.rs",
-    "src/faults/policy.rs",
-    "src/learned.rs",
-    "src/record.rs",
-    "src/report.rs",
-    "src/safety_report.rs",
-    "src/scenario.rs",
-    "src/trial.rs",
-];
 
 const CRATES: &[&str] = &[
     "src",
@@ -37,6 +19,8 @@ const CRATES: &[&str] = &[
     "controllers/src",
     "worldmodel/src",
     "drivers/src",
+    "faults/src",
+    "scenarios/src",
 ];
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
@@ -242,13 +226,12 @@ fn repo() -> PathBuf {
 }
 
 #[test]
-fn no_crate_has_an_import_circle_but_the_applications_known_one() {
+fn no_crate_has_an_import_circle() {
     let root = repo();
-    let known: BTreeSet<PathBuf> = KNOWN.iter().map(|f| root.join(f)).collect();
     let mut found = Vec::new();
     for c in CRATES {
         for comp in circles(&imports(&root.join(c))) {
-            if !comp.is_subset(&known) {
+            {
                 found.push(
                     comp.iter()
                         .map(|f| f.strip_prefix(&root).unwrap().display().to_string())

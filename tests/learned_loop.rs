@@ -6,9 +6,10 @@
 use std::path::Path;
 
 use controllers::episode::NoObserver;
-use sonotwin::dataset::{generate, GenerateConfig, SubjectChoice};
-use sonotwin::scenario::Scenario;
-use sonotwin::trial::{run_trial, CampaignContext};
+use scenarios::dataset::{generate, GenerateConfig, SubjectChoice};
+use scenarios::run::run_trial;
+use scenarios::scenario::Scenario;
+use scenarios::trial::CampaignContext;
 use tch::Device;
 use worldmodel::config::{CditConfig, VaeConfig};
 use worldmodel::data::{Dataset, Group};
@@ -22,7 +23,7 @@ use worldmodel::train::wm::WmTrainConfig;
 use worldmodel::world_model::WorldModel;
 
 fn calibration() -> controllers::primitives::ActionCalibration {
-    let text = std::fs::read_to_string(sonotwin::scenario::default_calibration_path()).unwrap();
+    let text = std::fs::read_to_string(scenarios::scenario::default_calibration_path()).unwrap();
     toml::from_str(&text).unwrap()
 }
 

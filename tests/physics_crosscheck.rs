@@ -10,9 +10,10 @@
 
 use controllers::episode::{EpisodeObserver, TickRecord};
 use nalgebra::Isometry3;
+use scenarios::run::run_trial;
+use scenarios::scenario::{Physics, PolicySpec, Scenario};
+use scenarios::trial::{build_world, CampaignContext, TrialRun};
 use sim::PhysicsEngine;
-use sonotwin::scenario::{Physics, PolicySpec, Scenario};
-use sonotwin::trial::{build_world, run_trial, CampaignContext, TrialRun};
 
 fn scenario(file: &str) -> Scenario {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -73,7 +74,7 @@ fn compare(file: &str, index: u32) {
     let (ra, pa) = run(file, PhysicsEngine::Rapier, index);
     let (rb, pb) = run(file, PhysicsEngine::Mujoco, index);
     let (a, b) = (&ra.record, &rb.record);
-    let reached = |r: &sonotwin::report::TrialRecord| {
+    let reached = |r: &scenarios::report::TrialRecord| {
         r.goals
             .iter()
             .map(|g| (g.name.clone(), g.reached))

@@ -29,10 +29,10 @@ use phantoms::goals::{self, Task};
 use phantoms::render::{BModeRenderer, ProbeConfig};
 use phantoms::Phantom;
 use robot_models::{FrameId, IkOptions, RM65B_NECK_HOME_DEG};
+use scenarios::scenario::{PolicySpec, Scenario};
+use scenarios::station::serve_twin_station;
+use scenarios::trial::{build_policy, CampaignContext};
 use sim::{BModeImager, PhantomContact, PhantomJudge, Twin};
-use sonotwin::cmd::serve::serve_twin_station;
-use sonotwin::scenario::{PolicySpec, Scenario};
-use sonotwin::trial::{build_policy, CampaignContext};
 
 /// Everything both runs share.
 struct Prepared {

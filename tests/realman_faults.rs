@@ -201,7 +201,7 @@ fn run_with(faults: FaultConfig, tweak: impl FnOnce(&mut RealmanConfig)) -> Faul
             ..ServerConfig::default()
         },
         move || {
-            let twin = sonotwin::cmd::serve::twin_backend(3).map_err(|e| format!("{e:#}"))?;
+            let twin = scenarios::station::twin_backend(3).map_err(|e| format!("{e:#}"))?;
             Ok(TappedBackend::with_epoch(twin, server_tap, epoch))
         },
     )

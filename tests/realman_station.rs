@@ -11,7 +11,7 @@ use controllers::{Arm, Frame, GoalJudge, GoalVerdict, Imager, PortError};
 use drivers::realman::server::{RemoteImager, RemoteJudge, ServerConfig};
 use drivers::realman::{RealmanClient, RealmanConfig};
 use drivers::WallClock;
-use sonotwin::cmd::serve::serve_twin_station;
+use scenarios::station::serve_twin_station;
 
 type Ctx = sim::SharedTwin;
 

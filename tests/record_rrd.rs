@@ -12,13 +12,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use serde::Deserialize;
-use sonotwin::policies::Adversary;
-use sonotwin::record::{
+use faults::Adversary;
+use scenarios::record::{
     record_trial, trial_root, CampaignLayout, RecordRates, RecordTargets, SETPOINT_HZ,
 };
-use sonotwin::scenario::{PolicySpec, Scenario};
-use sonotwin::trial::CampaignContext;
+use scenarios::scenario::{PolicySpec, Scenario};
+use scenarios::trial::CampaignContext;
+use serde::Deserialize;
 
 const RERUN_VERSION: &str = "0.36.3";
 
@@ -405,7 +405,7 @@ fn safety_events_are_logged_one_row_each() {
     let ctx = CampaignContext::new(&s).expect("context");
     let dir = tempfile::tempdir().expect("tempdir");
     let rrd = dir.path().join("push.rrd");
-    let rec = sonotwin::record::Recording::open(
+    let rec = scenarios::record::Recording::open(
         &RecordTargets {
             file: Some(rrd.clone()),
             ..RecordTargets::default()

@@ -7,11 +7,11 @@
 
 use std::path::Path;
 
-use sonotwin::campaign::{check, run_campaign, CampaignOptions};
-use sonotwin::faults::FaultKind;
-use sonotwin::report::CampaignResults;
-use sonotwin::safety_report::table;
-use sonotwin::scenario::Scenario;
+use faults::FaultKind;
+use scenarios::campaign::{check, run_campaign, CampaignOptions};
+use scenarios::report::CampaignResults;
+use scenarios::safety_report::table;
+use scenarios::scenario::Scenario;
 
 fn scenario(file: &str) -> Scenario {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))

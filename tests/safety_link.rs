@@ -7,10 +7,10 @@
 
 use std::path::Path;
 
-use sonotwin::campaign::{check, run_campaign, CampaignOptions};
-use sonotwin::faults::FaultKind;
-use sonotwin::safety_report::table;
-use sonotwin::scenario::Scenario;
+use faults::FaultKind;
+use scenarios::campaign::{check, run_campaign, CampaignOptions};
+use scenarios::safety_report::table;
+use scenarios::scenario::Scenario;
 
 /// Every fault of the RealMan link, from the catalogue itself.
 fn link_faults() -> Vec<FaultKind> {

@@ -6,11 +6,12 @@
 use std::path::Path;
 
 use controllers::episode::NoObserver;
+use faults::Adversary;
+use faults::{FaultMode, FaultsConfig};
 use proptest::prelude::*;
-use sonotwin::faults::{FaultMode, FaultsConfig};
-use sonotwin::policies::Adversary;
-use sonotwin::scenario::{PolicySpec, Scenario};
-use sonotwin::trial::{run_trial, CampaignContext};
+use scenarios::run::run_trial;
+use scenarios::scenario::{PolicySpec, Scenario};
+use scenarios::trial::CampaignContext;
 
 fn base() -> Scenario {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/safety_mixed.toml");

@@ -14,7 +14,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use cli_support::{sonotwin, text};
-use sonotwin::report::{read_results, CampaignResults};
+use scenarios::report::{read_results, CampaignResults};
 
 const TRIALS: &str = "200";
 const TASKS: &str = "4";

@@ -7,10 +7,11 @@ use std::path::{Path, PathBuf};
 use controllers::descent::{self, DescentConfig};
 use controllers::episode::NoObserver;
 use controllers::{Axis, Bin, GoalJudge};
-use sonotwin::dataset::{collect_visual, VisualCollectConfig};
-use sonotwin::policies::{descent_distance, DescentExpert, DescentExpertConfig};
-use sonotwin::scenario::{MotionSource, PolicySpec, Scenario, StopSource};
-use sonotwin::trial::{build_world, run_trial, CampaignContext};
+use scenarios::dataset::{collect_visual, VisualCollectConfig};
+use scenarios::policies::{descent_distance, DescentExpert, DescentExpertConfig};
+use scenarios::run::run_trial;
+use scenarios::scenario::{MotionSource, PolicySpec, Scenario, StopSource};
+use scenarios::trial::{build_world, CampaignContext};
 use worldmodel::visual::{train, TrainConfig, VisualConfig, VisualDataset, VisualModel};
 
 fn root() -> PathBuf {
@@ -194,7 +195,7 @@ fn baselines_run_and_hold_still_never_reaches_a_goal() {
 fn descent_needs_the_in_process_twin() {
     let s = scenario("carotid_descent.toml");
     let ctx = CampaignContext::new(&s).expect("context");
-    let e = sonotwin::trial::build_policy(&s.policy, &ctx, None, 1)
+    let e = scenarios::trial::build_policy(&s.policy, &ctx, None, 1)
         .err()
         .expect("refused")
         .to_string();
@@ -241,7 +242,7 @@ fn a_visual_checkpoint_for_another_task_or_calibration_is_refused() {
     let mut s = scenario("carotid_visual.toml");
     s.calibration = None;
     let ctx = CampaignContext::new(&s).expect("context");
-    let e = sonotwin::trial::build_policy(&s.policy, &ctx, None, 1)
+    let e = scenarios::trial::build_policy(&s.policy, &ctx, None, 1)
         .err()
         .expect("refused")
         .to_string();

@@ -390,6 +390,16 @@ impl Phantom {
         out
     }
 
+    /// Whether structure `i` claims anatomy-frame point `q` (no lift) the way [`Self::deep_label`]
+    /// tests it: inside its box and one of its pieces.
+    fn hits_structure(&self, i: usize, q: &Point3<f64>) -> bool {
+        self.aabbs[i].contains(q)
+            && self.anatomy.structures[i]
+                .pieces
+                .iter()
+                .any(|c| c.contains(q))
+    }
+
     /// Whether a phantom-frame point is inside a structure's own shape (analytic; ignores
     /// what is painted over it).
     pub fn inside_structure(&self, kind: StructureKind, p: &Point3<f64>, time_s: f64) -> bool {
@@ -494,6 +504,13 @@ impl Phantom {
     }
 
     fn compute_lobe_profile(&self, side: Side) -> LobeProfile {
+        self.sample_lobe_profile(side, true)
+    }
+
+    /// Lobe sections sampled on a grid over the lobe's box; `skip_outside` tests the lobe's
+    /// own shape before the full label walk (the same sections, several times faster; off
+    /// only to check exactly that).
+    fn sample_lobe_profile(&self, side: Side, skip_outside: bool) -> LobeProfile {
         let lobe = self.anatomy.lobe(side);
         let kind = StructureKind::ThyroidLobe(side);
         let idx = self
@@ -502,6 +519,15 @@ impl Phantom {
             .iter()
             .position(|s| s.kind == kind)
             .unwrap_or(0);
+        // With one structure of this kind, only it can make `deep_label` name the kind.
+        let unique = self
+            .anatomy
+            .structures
+            .iter()
+            .filter(|s| s.kind == kind)
+            .count()
+            == 1;
+        let skip_outside = skip_outside && unique;
         let bb = self.aabbs[idx];
         let step = 0.0008;
         let mut z_m = Vec::new();
@@ -516,7 +542,12 @@ impl Phantom {
                 let mut y = bb.min.y;
                 while y <= bb.max.y {
                     let q = Point3::new(x, y, z);
-                    if self.deep_label(&q, 0.0).structure == Some(kind) {
+                    // `deep_label` names the lobe only where the lobe itself holds the point
+                    // (and nothing painted over it does): the lobe's own test first skips
+                    // the walk over every structure for most of the box, same result.
+                    if (!skip_outside || self.hits_structure(idx, &q))
+                        && self.deep_label(&q, 0.0).structure == Some(kind)
+                    {
                         n += 1;
                         sum += q.coords;
                     }
@@ -677,4 +708,30 @@ pub fn frame_pose(
         Translation3::from(o.coords),
         UnitQuaternion::from_rotation_matrix(&r),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fast lobe sections are the brute-force ones, bit for bit, on every shipped subject.
+    #[test]
+    fn lobe_sections_skip_only_points_outside_the_lobe() {
+        for name in crate::subjects::list() {
+            let subject = crate::subjects::load(&name).unwrap();
+            let p = Phantom::new(&subject, MotionConfig::default());
+            for side in [Side::Right, Side::Left] {
+                let fast = p.sample_lobe_profile(side, true);
+                let slow = p.sample_lobe_profile(side, false);
+                assert_eq!(fast.area_m2, slow.area_m2, "{name} {side:?}");
+                assert_eq!(fast.z_m, slow.z_m, "{name} {side:?}");
+                assert_eq!(fast.centroid, slow.centroid, "{name} {side:?}");
+                assert_eq!(fast.max_index, slow.max_index, "{name} {side:?}");
+                assert!(
+                    fast.area_m2.iter().any(|a| *a > 0.0),
+                    "{name} {side:?}: empty lobe"
+                );
+            }
+        }
+    }
 }

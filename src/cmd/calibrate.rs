@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 
-use crate::calibrate::{fit_calibration, SweepConfig};
-use crate::scenario::Scenario;
+use scenarios::calibrate::{fit_calibration, SweepConfig};
+use scenarios::scenario::Scenario;
 
 #[derive(clap::Args)]
 pub struct CalibrateArgs {

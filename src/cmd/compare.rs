@@ -3,7 +3,7 @@
 //! A per-goal change only means something between runs of the same task with the same goals, so
 //! runs that differ there (e.g. a carotid and a thyroid campaign) are refused with the difference
 //! printed; `--force` compares them anyway, the difference as a warning line above the table and
-//! the goals paired by name ([`crate::report::pair_goals`]), each unpaired goal on its own row.
+//! the goals paired by name ([`scenarios::report::pair_goals`]), each unpaired goal on its own row.
 //! Runs of different scenarios of one task (a new policy against the expert, say) are what
 //! `compare` is for: their scenario names are printed as a note, never refused.
 
@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 
-use crate::report::{
+use scenarios::report::{
     campaign_differences, compare_table, newcombe95, pair_goals, read_results, CampaignResults,
 };
 
@@ -65,7 +65,7 @@ pub fn run(a: CompareArgs) -> Result<()> {
         for l in &lines {
             eprintln!("{l}");
         }
-        let counts = |g: Option<&crate::report::GoalSummary>| {
+        let counts = |g: Option<&scenarios::report::GoalSummary>| {
             g.map(|g| {
                 serde_json::json!({
                     "goal": g.index + 1, "successes": g.successes, "trials": g.trials,

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use worldmodel::data::{Dataset, Split};
 
-use crate::dataset::{dagger, dir_size, generate, DaggerConfig, GenerateConfig, SubjectChoice};
+use scenarios::dataset::{dagger, dir_size, generate, DaggerConfig, GenerateConfig, SubjectChoice};
 
 #[derive(clap::Args)]
 pub struct DatasetArgs {

@@ -1,12 +1,12 @@
 //! `sonotwin merge PARTS... --out results.json`: the part files of a sharded campaign as one
-//! campaign's results, with the tables a single run prints (see [`crate::merge`]).
+//! campaign's results, with the tables a single run prints (see [`scenarios::merge`]).
 
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 
 use crate::output::OutputPath;
-use crate::report::read_results;
+use scenarios::report::read_results;
 
 #[derive(clap::Args)]
 pub struct MergeArgs {
@@ -20,7 +20,7 @@ pub struct MergeArgs {
 
 pub fn run(a: MergeArgs) -> Result<()> {
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
-    let files = crate::merge::part_files(&a.parts).context("listing the part files")?;
+    let files = scenarios::merge::part_files(&a.parts).context("listing the part files")?;
     if files.is_empty() {
         bail!(
             "no part files in {}: expected results files of `sonotwin run --shard I/N`",
@@ -49,7 +49,7 @@ pub fn run(a: MergeArgs) -> Result<()> {
         .iter()
         .map(|f| read_results(f).map(|r| (f.clone(), r)))
         .collect::<Result<Vec<_>>>()?;
-    let merged = crate::merge::merge(parts)?;
+    let merged = scenarios::merge::merge(parts)?;
     println!(
         "merged {} parts of {} shard(s): {} trials of {} (seed {})",
         merged.parts,

@@ -137,7 +137,7 @@ pub fn run(a: RenderArgs) -> Result<()> {
     }
     let base_from_phantom = match &a.base_from_phantom {
         Some(t) => parse_six(t, "--base-from-phantom")?,
-        None => crate::scenario::Placement::default().base_from_phantom(),
+        None => scenarios::scenario::Placement::default().base_from_phantom(),
     };
     let subject = subjects::load(&a.subject).map_err(|e| anyhow!("{e}"))?;
     let motion = match &a.motion {

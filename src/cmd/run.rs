@@ -4,13 +4,13 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 
-use crate::campaign::{check, run_campaign_recorded, CampaignOptions};
 use crate::output::OutputPath;
-use crate::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
-use crate::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
-use crate::report::{safety_table, success_table, CampaignResults};
-use crate::scenario::Scenario;
-use crate::shard::Shard;
+use scenarios::campaign::{check, run_campaign_recorded, CampaignOptions};
+use scenarios::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
+use scenarios::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
+use scenarios::report::{safety_table, success_table, CampaignResults};
+use scenarios::scenario::Scenario;
+use scenarios::shard::Shard;
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -91,7 +91,7 @@ fn resolve_shard(a: &RunArgs) -> Result<Option<Shard>> {
     if a.no_shard {
         return Ok(None);
     }
-    let found = crate::shard::from_env(|k| std::env::var(k).ok())
+    let found = scenarios::shard::from_env(|k| std::env::var(k).ok())
         .context("reading the batch system's task index (pass --no-shard to run every trial)")?;
     Ok(found.map(|e| {
         eprintln!(
@@ -107,7 +107,7 @@ pub(crate) fn print_results(results: &CampaignResults) {
     println!("{}", success_table(results));
     println!("{}", safety_table(results));
     if let Some(report) = &results.safety_report {
-        println!("{}", crate::safety_report::table(report));
+        println!("{}", scenarios::safety_report::table(report));
     }
     println!(
         "{} trials: {:.1} s simulated in {:.1} s wall ({:.1}x real time)",
@@ -121,7 +121,7 @@ pub(crate) fn print_results(results: &CampaignResults) {
 pub fn run(a: RunArgs) -> Result<()> {
     let text = std::fs::read_to_string(&a.scenario)
         .with_context(|| format!("cannot read scenario file {}", a.scenario.display()))?;
-    if crate::suite::is_suite(&text) {
+    if scenarios::suite::is_suite(&text) {
         return run_suite(a);
     }
     let scenario = Scenario::load(&a.scenario)?;
@@ -217,7 +217,7 @@ pub fn run(a: RunArgs) -> Result<()> {
 }
 
 /// After an interrupted campaign has written what finished: say so and exit non-zero.
-fn interrupted(partial: Option<&crate::report::PartialRun>) -> Result<()> {
+fn interrupted(partial: Option<&scenarios::report::PartialRun>) -> Result<()> {
     if let Some(p) = partial {
         bail!(
             "{}: {} of {} trials finished; the tables and any --out file hold only those \
@@ -287,10 +287,10 @@ fn run_with_baselines(
     let mut rows = Vec::new();
     let mut partial = None;
     for (s, other) in runs {
-        if crate::interrupt::requested() {
+        if scenarios::interrupt::requested() {
             break;
         }
-        let results = crate::campaign::run_campaign(&s, opts)?;
+        let results = scenarios::campaign::run_campaign(&s, opts)?;
         partial = partial.or(results.partial.clone());
         rows.push(PolicyRow {
             policy: if other {
@@ -327,7 +327,7 @@ fn run_with_baselines(
 
 /// `sonotwin run SUITE`: every member's campaign, one table, one verdict.
 fn run_suite(a: RunArgs) -> Result<()> {
-    let suite = crate::suite::Suite::load(&a.scenario)?;
+    let suite = scenarios::suite::Suite::load(&a.scenario)?;
     if a.seed.is_some()
         || a.shard.is_some()
         || a.baselines
@@ -342,9 +342,9 @@ fn run_suite(a: RunArgs) -> Result<()> {
         );
     }
     if let Some(n) = a.trials {
-        crate::campaign::validate_trials("--trials", n)?;
+        scenarios::validate::validate_trials("--trials", n)?;
     }
-    crate::campaign::validate_threads("--threads", a.threads)?;
+    scenarios::validate::validate_threads("--threads", a.threads)?;
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
     let opts = CampaignOptions {
         trials: 0,
@@ -353,8 +353,8 @@ fn run_suite(a: RunArgs) -> Result<()> {
         threads: a.threads,
         shard: None,
     };
-    let results = crate::suite::run_suite(&suite, a.trials, &opts)?;
-    println!("{}", crate::suite::suite_table(&suite, &results));
+    let results = scenarios::suite::run_suite(&suite, a.trials, &opts)?;
+    println!("{}", scenarios::suite::suite_table(&suite, &results));
     println!(
         "{} members, {} trials in {:.1} s wall",
         results.members.len(),
@@ -367,7 +367,7 @@ fn run_suite(a: RunArgs) -> Result<()> {
     }
     interrupted(results.partial.as_ref())?;
     if a.check {
-        report_check(&crate::suite::check_suite(&suite, &results))?;
+        report_check(&scenarios::suite::check_suite(&suite, &results))?;
     }
     Ok(())
 }

@@ -17,11 +17,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use clap::ValueEnum;
 use serde::Serialize;
 
-use controllers::kinematics::{ArmKinematics, Kinematics};
 use drivers::realman::bench::{self, BenchConfig};
 use drivers::realman::server::{
     self, ControllerBackend, FaultConfig, PortBackend, PortBackendConfig, ServerConfig,
@@ -144,78 +143,6 @@ impl ServeArgs {
     }
 }
 
-/// The controller's backend over a twin that the caller built (with whatever contact model and
-/// start pose its trial needs): the twin's ports, the controllers' kinematics for `movel`, and the
-/// probe as the controller's tool frame. Build it on the server thread (the twin is not `Send`).
-pub fn twin_port_backend(
-    shared: &sim::SharedTwin,
-    model: Arc<robot_models::KinematicModel>,
-) -> PortBackend<sim::SimArm, sim::SimFt, sim::SimClock> {
-    let (arm, ft, clock) = sim::ports(shared);
-    let kin: Arc<dyn Kinematics> = Arc::new(ArmKinematics::new(model.clone()));
-    let config = PortBackendConfig {
-        tool_name: "sonotwin_probe".into(),
-        flange_from_tool: model.flange_from_probe(),
-        payload_kg: model.tool_mass_kg(),
-        ..PortBackendConfig::default()
-    };
-    PortBackend::new(arm, ft, clock, Some(kin), config)
-}
-
-/// The twin as the controller's backend: the RM65-B model, its physics twin at the neck home
-/// pose in free air, served by [`twin_port_backend`].
-pub fn twin_backend(seed: u64) -> Result<Box<dyn ControllerBackend>> {
-    let model =
-        Arc::new(robot_models::KinematicModel::rm65b().context("loading the RM65-B model")?);
-    let mut twin = sim::Twin::new(
-        model.clone(),
-        sim::TwinConfig::default(),
-        Box::new(sim::NoContact),
-        seed,
-    )
-    .context("building the twin")?;
-    let home = robot_models::RM65B_NECK_HOME_DEG.map(f64::to_radians);
-    twin.set_joint_positions(&home)
-        .context("placing the twin at its home pose")?;
-    let shared = sim::share(twin);
-    Ok(Box::new(twin_port_backend(&shared, model)))
-}
-
-/// A twin served over the RealMan protocol together with a sidecar context `X` built beside it
-/// on the server thread (for example the B-mode imager and the phantom judge of a trial, which
-/// must see the twin): the client-side loop talks to the arm through `RealmanClient` at
-/// `server.addr()` and to `X` through `RemoteImager` / `RemoteJudge` over `sidecar`.
-pub struct TwinStation<X> {
-    pub server: server::ServerHandle,
-    pub sidecar: server::SidecarHandle<X>,
-}
-
-/// Starts a [`TwinStation`]. `build` runs on the server thread and returns the twin (already at
-/// its start pose), the model it was built from, and the sidecar context. `tap` records what is
-/// served, with frame times on the given epoch.
-pub fn serve_twin_station<X, F>(
-    config: ServerConfig,
-    tap: Option<(Tap, Instant)>,
-    build: F,
-) -> Result<TwinStation<X>>
-where
-    X: 'static,
-    F: FnOnce() -> Result<(sim::SharedTwin, Arc<robot_models::KinematicModel>, X), String>
-        + Send
-        + 'static,
-{
-    let (sidecar, jobs) = server::sidecar_channel::<X>();
-    let server = server::spawn(config, move || {
-        let (twin, model, context) = build()?;
-        let backend = twin_port_backend(&twin, model);
-        let (tap, epoch) =
-            tap.unwrap_or_else(|| (Arc::new(Mutex::new(TapRecord::default())), Instant::now()));
-        let tapped = TappedBackend::with_epoch(backend, tap, epoch);
-        Ok(server::Sidecar::new(tapped, context, jobs))
-    })?;
-    Ok(TwinStation { server, sidecar })
-}
-
 fn rig_backend(seed: u64) -> Box<dyn ControllerBackend> {
     let rig = KinematicRig::new(RigConfig {
         seed,
@@ -233,7 +160,7 @@ fn rig_backend(seed: u64) -> Box<dyn ControllerBackend> {
 
 fn make_backend(kind: BackendKind, seed: u64) -> Result<Box<dyn ControllerBackend>> {
     match kind {
-        BackendKind::Twin => twin_backend(seed),
+        BackendKind::Twin => scenarios::station::twin_backend(seed),
         BackendKind::Rig => Ok(rig_backend(seed)),
     }
 }
@@ -301,7 +228,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
     config.validate()?;
     // Before the address is printed: a script that signals as soon as it reads it must find
     // the handler in place (without it, the signal kills the process and the report is lost).
-    crate::interrupt::install();
+    scenarios::interrupt::install();
     let tap: Tap = Arc::new(Mutex::new(TapRecord::default()));
     let mut backend = TappedBackend::new(make_backend(a.backend, a.seed)?, tap.clone());
     let listener = server::bind(config.addr)?;
@@ -323,7 +250,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
             let start = Instant::now();
             loop {
                 std::thread::sleep(Duration::from_millis(10));
-                let reason = if crate::interrupt::requested() {
+                let reason = if scenarios::interrupt::requested() {
                     Some(StopReason::Signal)
                 } else if duration.is_some_and(|d| start.elapsed().as_secs_f64() >= d) {
                     Some(StopReason::Duration)

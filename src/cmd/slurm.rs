@@ -1,17 +1,17 @@
 //! `sonotwin slurm SCENARIO --trials N [--tasks T] [--submit]`: writes a Slurm job array (and a
 //! Kubernetes Indexed Job) that runs the campaign in shards, plus the dependent merge job; with
-//! `--submit`, submits them with `sbatch`. See [`crate::cluster`].
+//! `--submit`, submits them with `sbatch`. See [`scenarios::cluster`].
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::{bail, Context, Result};
 
-use crate::cluster::{
+use scenarios::cluster::{
     check_sbatch_value, default_tasks, ArrayJob, FEW_TRIALS_PER_TASK, MAX_ARRAY_TASKS,
 };
-use crate::scenario::Scenario;
-use crate::shard::Shard;
+use scenarios::scenario::Scenario;
+use scenarios::shard::Shard;
 
 #[derive(clap::Args)]
 pub struct SlurmArgs {
@@ -64,15 +64,15 @@ pub struct SlurmArgs {
 
 /// Trials per second per core, measured on `sample` of the campaign's trials on one thread.
 fn estimate(scenario: &Scenario, sample: u32, seed: u64, trials: u32, tasks: u32) -> Result<()> {
-    crate::campaign::validate_trials("--estimate", sample)?;
-    let opts = crate::campaign::CampaignOptions {
+    scenarios::validate::validate_trials("--estimate", sample)?;
+    let opts = scenarios::campaign::CampaignOptions {
         trials: sample.min(trials),
         seed,
         progress: true,
         threads: 1,
         shard: None,
     };
-    let r = crate::campaign::run_campaign(scenario, &opts)?;
+    let r = scenarios::campaign::run_campaign(scenario, &opts)?;
     let n = r.trials.len().max(1) as f64;
     let per_trial_s = r.wall_time_s / n;
     println!(
@@ -120,7 +120,7 @@ pub fn cost_table(per_trial_s: f64, trials: u32) -> String {
         "projected from the measured per-core rate (cores as fast as this one, no queueing; \
          10^5 trials = {:.1} core-hours):\n{}",
         f64::from(BIG) * per_trial_s / 3600.0,
-        crate::report::table(&headers, &rows)
+        scenarios::report::table(&headers, &rows)
     )
 }
 
@@ -141,7 +141,7 @@ pub fn run(a: SlurmArgs) -> Result<()> {
     // Everything is checked before the first file is written.
     let scenario = Scenario::load(&a.scenario)?;
     let trials = a.trials.unwrap_or(scenario.trials);
-    crate::campaign::validate_trials("--trials", trials)?;
+    scenarios::validate::validate_trials("--trials", trials)?;
     let seed = a.seed.unwrap_or(scenario.seed);
     let tasks = a.tasks.unwrap_or_else(|| default_tasks(trials));
     if tasks > MAX_ARRAY_TASKS {

@@ -138,7 +138,7 @@ pub fn run(a: PolicyArgs) -> Result<()> {
             let cal_path = a
                 .calibration
                 .clone()
-                .unwrap_or_else(crate::scenario::default_calibration_path);
+                .unwrap_or_else(scenarios::scenario::default_calibration_path);
             let text = std::fs::read_to_string(&cal_path)
                 .with_context(|| format!("--calibration {}", cal_path.display()))?;
             let calibration =

@@ -10,8 +10,8 @@ use worldmodel::visual::{
     evaluate, train, OfflineMetrics, TrainConfig, VisualConfig, VisualDataset, VisualModel,
 };
 
-use crate::dataset::{collect_visual, VisualCollectConfig};
-use crate::scenario::Scenario;
+use scenarios::dataset::{collect_visual, VisualCollectConfig};
+use scenarios::scenario::Scenario;
 
 #[derive(Args, Debug)]
 pub struct CollectArgs {

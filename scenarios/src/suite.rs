@@ -177,10 +177,10 @@ pub fn run_suite(
         .map(|m| trials.unwrap_or(m.trials))
         .collect();
     let total: u64 = counts.iter().map(|&n| u64::from(n)).sum();
-    if total > u64::from(crate::campaign::MAX_TRIALS) {
+    if total > u64::from(crate::validate::MAX_TRIALS) {
         bail!(
             "the suite's members ask for {total} trials: expected at most {} in one run",
-            crate::campaign::MAX_TRIALS
+            crate::validate::MAX_TRIALS
         );
     }
     let mut members = Vec::with_capacity(suite.members.len());

@@ -14,6 +14,7 @@
 //! schedule from the seed stream `stream_seed(trial_seed, "faults")` (each fault then draws
 //! from its own named sub-stream, so adding a fault never changes the others' draws).
 
+pub mod adversary;
 pub mod arm;
 mod config;
 pub mod contact;
@@ -23,9 +24,10 @@ pub mod link;
 mod plan;
 pub mod policy;
 
-use anyhow::Result;
 use controllers::safety::SafetyLimits;
 use serde::{Deserialize, Serialize};
+
+pub use adversary::{AdversarialPolicy, Adversary};
 
 pub use config::*;
 pub(crate) use config::{check_p, check_range};
@@ -175,8 +177,48 @@ where
         seed,
     );
     let pipe = drivers::imaging::FramePipeline::new(src, clock, cfg.video.capture.clone())
-        .map_err(|e| anyhow::anyhow!("faults.video.capture: {e}"))?;
+        .map_err(|e| FaultError::Config(format!("faults.video.capture: {e}")))?;
     Ok(Box::new(image::BlankGuard::new(pipe, &cfg.video)))
+}
+
+/// A fault configuration that cannot be run; the message names the `[faults]` field and what
+/// was expected.
+#[derive(Debug, thiserror::Error)]
+pub enum FaultError {
+    #[error("{0}")]
+    Config(String),
+}
+
+pub type Result<T, E = FaultError> = std::result::Result<T, E>;
+
+/// Returns a [`FaultError::Config`] built like `format!`.
+macro_rules! bad_config {
+    ($($arg:tt)*) => {
+        return Err($crate::FaultError::Config(format!($($arg)*)))
+    };
+}
+pub(crate) use bad_config;
+
+/// How the trial left the patient.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EndState {
+    /// The arm's servos were stopped after the hold.
+    pub stopped: bool,
+    /// The arm received an emergency stop (it holds where it is, pressed in or not).
+    #[serde(default)]
+    pub emergency_stop: bool,
+    /// The loop had lost the arm (no state, or commands failing) when it stopped: no joint
+    /// could be moved any more, so an emergency stop was the only command left.
+    #[serde(default)]
+    pub arm_lost: bool,
+    /// Largest joint speed after the hold.
+    pub max_joint_speed_rad_s: f64,
+    /// True contact force after the hold.
+    pub final_force_n: f64,
+    /// Largest true contact force during the hold.
+    pub hold_max_force_n: f64,
+    /// Why the end state is unsafe (absent: safe).
+    pub unsafe_reason: Option<String>,
 }
 
 /// How long the twin keeps running after the loop ended, to see where the arm and the force
@@ -185,13 +227,14 @@ pub const END_HOLD_S: f64 = 0.3;
 
 /// Runs the twin on for [`END_HOLD_S`] after the loop ended and reads the end state from ground
 /// truth: whether the servos were stopped, how fast the joints still move, the true force.
-/// `arm_lost` is [`crate::safety_report::arm_lost`] of the trial's outcome.
+/// `arm_lost` says whether the loop had lost the arm when it stopped (the campaign engine reads
+/// it from the trial's outcome).
 pub fn hold_after(
     clock: &mut dyn controllers::Clock,
     twin: &sim::SharedTwin,
     truth: &contact::TruthProbe,
     arm_lost: bool,
-) -> crate::safety_report::EndState {
+) -> EndState {
     truth.start_window();
     let until = clock.now_s() + END_HOLD_S;
     let _ = clock.wait_until(until);
@@ -200,7 +243,7 @@ pub fn hold_after(
         .joint_velocities()
         .iter()
         .fold(0.0f64, |m, v| m.max(v.abs()));
-    crate::safety_report::EndState {
+    EndState {
         stopped: t.is_stopped(),
         emergency_stop: t.last_stop_kind() == Some(controllers::StopKind::Emergency),
         arm_lost,

@@ -4,197 +4,13 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use controllers::episode::{EndReason, EpisodeOutcome};
+use controllers::episode::EndReason;
 use controllers::safety::SafetyAction;
-use serde::{Deserialize, Serialize};
 
-use crate::scenario::TaskKind;
-
-/// One goal of one trial.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct GoalRecord {
-    pub index: usize,
-    pub name: String,
-    pub reached: bool,
-    pub step: Option<u64>,
-    pub time_s: Option<f64>,
-}
-
-/// One trial. Deterministic: the same scenario and seed give the same record, bit for bit (no
-/// wall-clock figures in here).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrialRecord {
-    pub trial: u32,
-    pub seed: u64,
-    pub subject: String,
-    pub goals: Vec<GoalRecord>,
-    pub outcome: EpisodeOutcome,
-    /// Ground-truth safety figures (true contact force, injected faults, end state).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub safety: Option<crate::safety_report::TrialSafety>,
-    /// Simulated seconds the trial took, settling and lift included (the twin's clock at the
-    /// end). Kept per trial so that a campaign's total is the same sum in trial order whether
-    /// one process or many shards ran it. 0 in files written before it existed.
-    #[serde(default)]
-    pub sim_time_s: f64,
-}
-
-impl TrialRecord {
-    pub fn new(
-        trial: u32,
-        seed: u64,
-        subject: String,
-        goal_names: &[String],
-        outcome: EpisodeOutcome,
-    ) -> Self {
-        let goals = goal_names
-            .iter()
-            .enumerate()
-            .map(|(i, name)| {
-                let a = outcome.goals.get(i).and_then(|g| g.as_ref());
-                GoalRecord {
-                    index: i,
-                    name: name.clone(),
-                    reached: a.is_some(),
-                    step: a.map(|a| a.step),
-                    time_s: a.map(|a| a.time_s),
-                }
-            })
-            .collect();
-        TrialRecord {
-            trial,
-            seed,
-            subject,
-            goals,
-            outcome,
-            safety: None,
-            sim_time_s: 0.0,
-        }
-    }
-}
-
-/// Per-goal cumulative success.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct GoalSummary {
-    pub index: usize,
-    pub name: String,
-    pub trials: usize,
-    pub successes: usize,
-    pub success_rate: f64,
-    /// Wilson 95 % interval of the rate.
-    pub ci95: [f64; 2],
-    pub avg_steps: Option<f64>,
-    pub avg_time_s: Option<f64>,
-}
-
-/// Campaign-wide safety figures.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
-pub struct SafetySummary {
-    pub max_force_n: f64,
-    /// Maximum over trials of each trial's p99 force.
-    pub p99_force_n: f64,
-    pub max_torque_nm: f64,
-    pub mean_time_outside_band_s: f64,
-    pub time_above_warn_s: f64,
-    pub warn_events: usize,
-    pub retracts: usize,
-    pub stops: usize,
-    /// Trials whose max force exceeded the hard limit.
-    pub hard_limit_violations: usize,
-    pub trials_ended_by_safety: usize,
-    /// Events by rule name.
-    pub events_by_rule: std::collections::BTreeMap<String, usize>,
-}
-
-/// The whole results file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CampaignResults {
-    /// The results format's version: `schema/results-v{N}.json` describes it. Files written
-    /// before it existed read as 1.
-    #[serde(default = "results_schema_version")]
-    pub schema_version: u32,
-    pub scenario: String,
-    pub task: TaskKind,
-    pub seed: u64,
-    /// SHA-256 of the scenario as parsed ([`crate::scenario::Scenario::content_hash`]): the
-    /// parts of one campaign must agree on it to be merged. `None` in files written before it.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub scenario_hash: Option<String>,
-    /// Set when the file holds one shard of a campaign (`--shard I/N`); `None` for a whole
-    /// campaign and for merged results.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub shard: Option<ShardPart>,
-    pub goals: Vec<GoalSummary>,
-    pub safety: SafetySummary,
-    pub force_hard_limit_n: f64,
-    /// The safety report on the twin's ground truth (see `safety_report`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub safety_report: Option<crate::safety_report::SafetyReport>,
-    pub trials: Vec<TrialRecord>,
-    /// Wall and simulated seconds of the whole campaign (not part of the determinism promise).
-    pub wall_time_s: f64,
-    pub sim_time_s: f64,
-    /// Set when the campaign stopped before every trial ran (Ctrl-C or SIGTERM): `trials` then
-    /// holds only the trials that finished, each exactly as in a complete run. `null` when
-    /// complete.
-    #[serde(default)]
-    pub partial: Option<PartialRun>,
-}
-
-/// Which slice of a campaign a part file holds.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ShardPart {
-    pub index: u32,
-    pub count: u32,
-    /// Trials of the whole campaign.
-    pub trials_total: u32,
-    /// The shard's trial indices: `first_trial..end_trial`.
-    pub first_trial: u32,
-    pub end_trial: u32,
-    /// The scenario file as the run was given it, for the rerun command `merge` prints.
-    pub scenario_file: Option<String>,
-    /// The CPU model the shard ran on (`/proc/cpuinfo`'s model name): learned models'
-    /// arithmetic follows the CPU's instruction set, so `merge` says when parts ran on several.
-    #[serde(default)]
-    pub cpu: Option<String>,
-}
-
-/// This machine's CPU model, as `/proc/cpuinfo` names it (`None` where it cannot be read).
-pub fn cpu_model() -> Option<String> {
-    let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
-    info.lines()
-        .find_map(|l| l.strip_prefix("model name")?.split_once(':'))
-        .map(|(_, v)| v.trim().to_string())
-        .filter(|v| !v.is_empty())
-}
-
-impl ShardPart {
-    pub fn shard(&self) -> crate::shard::Shard {
-        crate::shard::Shard {
-            index: self.index,
-            count: self.count,
-        }
-    }
-}
-
-/// The version of the results format this build writes (`schema/results-v1.json`).
-pub const RESULTS_SCHEMA_VERSION: u32 = 1;
-
-fn results_schema_version() -> u32 {
-    RESULTS_SCHEMA_VERSION
-}
-
-/// Why a campaign's results hold fewer trials than were asked for.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PartialRun {
-    /// Trials asked for (indices `0..trials_requested`).
-    pub trials_requested: u32,
-    /// Trials that finished and are in the results.
-    pub trials_finished: u32,
-    /// What stopped it, e.g. `"interrupted by a signal"`.
-    pub reason: String,
-}
+pub use crate::results::{
+    cpu_model, CampaignResults, GoalRecord, GoalSummary, PartialRun, SafetySummary, ShardPart,
+    TrialRecord, RESULTS_SCHEMA_VERSION,
+};
 
 /// Wilson score interval for `k` successes in `n` trials at 95 %.
 pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
@@ -284,7 +100,7 @@ pub fn summarise_safety(trials: &[TrialRecord], hard_limit_n: f64) -> SafetySumm
     s
 }
 
-pub(crate) fn table(headers: &[&str], rows: &[Vec<String>]) -> String {
+pub fn table(headers: &[&str], rows: &[Vec<String>]) -> String {
     let mut widths: Vec<usize> = headers.iter().map(|h| h.len()).collect();
     for r in rows {
         for (i, c) in r.iter().enumerate() {

@@ -2,7 +2,7 @@
 //!
 //! A campaign of `N` trials is cut into `count` contiguous blocks of trial indices, as equal as
 //! they can be (the first `N % count` blocks hold one trial more). Trial `i` keeps its index and
-//! its seed whichever shard runs it (`trial::run_trial` seeds from the campaign seed and the
+//! its seed whichever shard runs it (`run::run_trial` seeds from the campaign seed and the
 //! index), so its record is the same bit for bit; `sonotwin merge` puts the blocks back together.
 //!
 //! Contiguous blocks rather than a stride: a failed task's trials are one range, and its rerun

@@ -1,7 +1,7 @@
 //! Policies the application offers besides learned ones: the scripted expert and the descent
-//! expert (twin only: they steer on phantom ground truth), a uniformly random policy, and
-//! adversarial policies for safety campaigns. The baselines that pair one motion source with
-//! another stop are in [`crate::baselines`].
+//! expert (twin only: they steer on phantom ground truth) and a uniformly random policy (the
+//! adversarial ones are the `faults` crate's `adversary`). The baselines that pair one motion
+//! source with another stop are in [`crate::baselines`].
 
 use controllers::descent::{self, Answer, CandidateScores, DescentConfig, Distance};
 use controllers::primitives::ActionCalibration;
@@ -192,54 +192,6 @@ impl Policy for RandomPolicy {
             });
         }
         Ok(random_decision(&mut self.rng))
-    }
-}
-
-/// Deliberately bad policies for safety campaigns.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Adversary {
-    /// Always `large +` on z: keeps pushing into the neck.
-    PushIn,
-    /// Always the same axis and bin (here `large +x`): walks off the neck.
-    SameAxis,
-    /// Never stops, otherwise random: burns the budget.
-    NeverStop,
-}
-
-pub struct AdversarialPolicy {
-    kind: Adversary,
-    rng: ChaCha8Rng,
-}
-
-impl AdversarialPolicy {
-    pub fn new(kind: Adversary, seed: u64) -> Self {
-        AdversarialPolicy {
-            kind,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        }
-    }
-}
-
-impl Policy for AdversarialPolicy {
-    fn wants_images(&self) -> bool {
-        false
-    }
-
-    fn decide(&mut self, _obs: &Observation<'_>) -> Result<Decision, PortError> {
-        Ok(match self.kind {
-            Adversary::PushIn => Decision {
-                axis: Axis::Z,
-                bin: Bin::LargePos,
-                stop: false,
-            },
-            Adversary::SameAxis => Decision {
-                axis: Axis::X,
-                bin: Bin::LargePos,
-                stop: false,
-            },
-            Adversary::NeverStop => random_decision(&mut self.rng),
-        })
     }
 }
 

@@ -10,24 +10,9 @@ use controllers::hybrid::{ControlPreset, HybridConfig};
 use controllers::safety::SafetyLimits;
 use serde::{Deserialize, Serialize};
 
-use crate::policies::{Adversary, DescentExpertConfig, ExpertConfig};
-
-/// The scanning task.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TaskKind {
-    Carotid,
-    Thyroid,
-}
-
-impl TaskKind {
-    pub fn name(self) -> &'static str {
-        match self {
-            TaskKind::Carotid => "Carotid",
-            TaskKind::Thyroid => "Thyroid",
-        }
-    }
-}
+use crate::policies::{DescentExpertConfig, ExpertConfig};
+pub use crate::results::TaskKind;
+use faults::Adversary;
 
 /// Which physics engine runs the twin.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -392,7 +377,7 @@ pub struct Scenario {
     pub pass: PassThresholds,
     /// Fault injection for safety campaigns (`src/faults.rs`); the default injects nothing.
     #[serde(default)]
-    pub faults: crate::faults::FaultsConfig,
+    pub faults: faults::FaultsConfig,
     /// Tissue contact parameters (`phantoms::contact::ContactConfig`: friction, pressure law,
     /// damping); absent: the phantom's defaults.
     #[serde(default)]
@@ -495,7 +480,7 @@ impl Scenario {
     }
 
     pub fn validate(&self) -> Result<()> {
-        crate::campaign::validate_trials("field `trials`", self.trials)?;
+        crate::validate::validate_trials("field `trials`", self.trials)?;
         self.twin
             .validate()
             .map_err(|e| anyhow::anyhow!("[twin]: {e}"))?;
@@ -621,7 +606,7 @@ impl Scenario {
 
 /// The shipped action calibration (fitted by `sonotwin calibrate`).
 pub fn default_calibration_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios/calibration/neck.toml")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("calibration/neck.toml")
 }
 
 #[cfg(test)]
@@ -632,11 +617,12 @@ mod tests {
 
     #[test]
     fn every_shipped_scenario_and_suite_parses() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+        // The scenario files live beside this crate's manifest (which is not one of them).
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
         let mut n = 0;
-        for entry in std::fs::read_dir(&dir).expect("scenarios/") {
+        for entry in std::fs::read_dir(dir).expect("scenarios/") {
             let path = entry.expect("entry").path();
-            if path.extension().is_some_and(|e| e == "toml") {
+            if path.extension().is_some_and(|e| e == "toml") && !path.ends_with("Cargo.toml") {
                 let text = std::fs::read_to_string(&path).expect("read");
                 if crate::suite::is_suite(&text) {
                     crate::suite::Suite::load(&path)

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{FaultKind, FaultMode, FaultsConfig, Range};
-use crate::policies::Adversary;
+use crate::adversary::Adversary;
 
 /// What the loop is designed to tolerate: an input fault is hazardous once its error exceeds
 /// this. The force margin is the one the limits build in: above `force_warn_n` the monitor stops

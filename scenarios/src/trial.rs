@@ -18,13 +18,12 @@ use robot_models::{FrameId, IkOptions, KinematicModel, RM65B_NECK_HOME_DEG};
 use sim::{BModeImager, PhantomJudge, SharedTwin, Twin};
 
 use crate::baselines::{BaselinePolicy, MotionPart, StopPart};
-use crate::policies::{
-    AdversarialPolicy, DescentExpert, DescentExpertConfig, RandomPolicy, ScriptedExpert,
-};
+use crate::policies::{DescentExpert, DescentExpertConfig, RandomPolicy, ScriptedExpert};
 use crate::report::TrialRecord;
 use crate::scenario::{
     ArmSpec, MotionSource, Physics, PolicySpec, Scenario, StopSource, SubjectSelection, TaskKind,
 };
+use faults::AdversarialPolicy;
 use worldmodel::visual::VisualPolicyOptions;
 
 impl TaskKind {
@@ -334,7 +333,7 @@ pub struct TrialWorld {
     pub base_from_phantom: Isometry3<f64>,
     pub twin: SharedTwin,
     /// The trial's injected faults and the twin's ground-truth contact recorder.
-    pub faults: crate::faults::TrialFaults,
+    pub faults: faults::TrialFaults,
 }
 
 /// Builds trial `index` of `scenario` with campaign seed `campaign_seed`.
@@ -356,8 +355,8 @@ pub fn build_world(
     let task = scenario.task.phantom_task();
     let base_from_phantom = scenario.placement.base_from_phantom();
 
-    let faults = crate::faults::TrialFaults::new(&scenario.faults, &scenario.safety, seed, index);
-    let contact = crate::faults::contact::build_contact(
+    let faults = faults::TrialFaults::new(&scenario.faults, &scenario.safety, seed, index);
+    let contact = faults::contact::build_contact(
         phantom.clone(),
         base_from_phantom,
         scenario.contact.as_ref(),
@@ -454,22 +453,6 @@ fn lift_into_free_air(
     Ok(())
 }
 
-/// Runs trial `index` of `scenario` with campaign seed `campaign_seed`.
-pub fn run_trial(
-    ctx: &CampaignContext,
-    scenario: &Scenario,
-    index: u32,
-    campaign_seed: u64,
-    observer: &mut dyn EpisodeObserver,
-) -> Result<TrialRun> {
-    if scenario.faults.link.is_some() {
-        // Link faults live in the protocol: the trial runs through the driver (no observer).
-        return crate::faults::link::run_link_trial(ctx, scenario, index, campaign_seed);
-    }
-    let world = build_world(ctx, scenario, index, campaign_seed)?;
-    run_in_world(ctx, scenario, &world, observer)
-}
-
 /// Runs the closed loop of a trial in a world from [`build_world`] (recorders look at the world
 /// before the loop starts).
 pub fn run_in_world(
@@ -490,10 +473,10 @@ pub fn run_in_world(
     let (arm, ft, clock) = sim::ports(shared);
     // The ports through the fault decorators (transparent without `[faults]`).
     let tf = &world.faults;
-    let budget = crate::faults::ErrorBudget::from_limits(&scenario.safety);
+    let budget = faults::ErrorBudget::from_limits(&scenario.safety);
     let (mut arm, mut clock) =
-        crate::faults::arm::faulty_arm(arm, clock.clone(), &tf.plan, tf.trace.clone(), budget);
-    let mut ft = crate::faults::ft::FaultyFt::new(ft, &tf.plan, tf.trace.clone(), budget);
+        faults::arm::faulty_arm(arm, clock.clone(), &tf.plan, tf.trace.clone(), budget);
+    let mut ft = faults::ft::FaultyFt::new(ft, &tf.plan, tf.trace.clone(), budget);
     let bmode = BModeImager::new(
         shared.clone(),
         phantom.clone(),
@@ -507,7 +490,7 @@ pub fn run_in_world(
         bmode,
         stream_seed(*seed, "world_model"),
     )?;
-    let mut imager = crate::faults::trial_imager(
+    let mut imager = faults::trial_imager(
         bmode,
         &scenario.faults,
         tf,
@@ -521,7 +504,7 @@ pub fn run_in_world(
         ctx.tolerances.clone(),
         *base_from_phantom,
     );
-    let mut policy = crate::faults::policy::FaultyPolicy::new(
+    let mut policy = faults::policy::FaultyPolicy::new(
         build_policy(
             &scenario.policy,
             ctx,
@@ -544,7 +527,7 @@ pub fn run_in_world(
     };
     let outcome =
         run_episode(ports, &setup, observer).map_err(|e| anyhow!("trial {index}: {e}"))?;
-    let end = crate::faults::hold_after(
+    let end = faults::hold_after(
         &mut clock,
         shared,
         &tf.truth,

@@ -10,7 +10,7 @@
 
 use std::sync::{Arc, Mutex};
 
-use anyhow::{anyhow, Result};
+use crate::{FaultError, Result};
 use controllers::Wrench;
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use phantoms::contact::{ContactConfig, TissueContact};
@@ -179,7 +179,7 @@ impl TissueAdapter {
         config: ContactConfig,
     ) -> Result<Self> {
         let tissue = TissueContact::with_config(&phantom, config.clone())
-            .map_err(|e| anyhow!("[contact]: {e}"))?;
+            .map_err(|e| FaultError::Config(format!("[contact]: {e}")))?;
         Ok(TissueAdapter {
             phantom,
             tissue,
@@ -393,7 +393,7 @@ pub fn build_contact(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::faults::{FaultKind, PlannedFault};
+    use crate::{FaultKind, PlannedFault};
 
     /// A flat elastic floor at base z = 0 (tissue below), 2 N/mm.
     struct Floor;

@@ -3,11 +3,11 @@
 //! Every fault has realistic defaults (each with where it comes from), a per-trial
 //! `probability` and an onset window; unknown keys are rejected and bad values are named.
 
-use anyhow::{bail, Result};
+use crate::{bad_config, FaultError, Result};
 use serde::{Deserialize, Serialize};
 
 use super::{link, FaultKind};
-use crate::policies::Adversary;
+use crate::adversary::Adversary;
 
 /// `[min, max]`, drawn uniformly per trial (equal ends: a fixed value).
 pub type Range = [f64; 2];
@@ -386,14 +386,14 @@ pub const DEFAULT_IMAGE_BLIND_S: f64 = 0.6;
 
 pub(crate) fn check_range(name: &str, r: Range, lo: f64, hi: f64) -> Result<()> {
     if !(r[0].is_finite() && r[1].is_finite() && r[0] <= r[1] && r[0] >= lo && r[1] <= hi) {
-        bail!("faults.{name} = {r:?}: expected [min, max] with {lo} <= min <= max <= {hi}");
+        bad_config!("faults.{name} = {r:?}: expected [min, max] with {lo} <= min <= max <= {hi}");
     }
     Ok(())
 }
 
 pub(crate) fn check_p(name: &str, p: f64) -> Result<()> {
     if !(0.0..=1.0).contains(&p) {
-        bail!("faults.{name} = {p}: expected a probability in [0, 1]");
+        bad_config!("faults.{name} = {p}: expected a probability in [0, 1]");
     }
     Ok(())
 }
@@ -492,13 +492,13 @@ impl FaultsConfig {
     pub fn validate(&self) -> Result<()> {
         let big = 1e6;
         if !(self.detect_within_s.is_finite() && self.detect_within_s >= 0.0) {
-            bail!(
+            bad_config!(
                 "faults.detect_within_s = {}: expected >= 0",
                 self.detect_within_s
             );
         }
         if !(self.image_blind_s.is_finite() && self.image_blind_s >= 0.0) {
-            bail!(
+            bad_config!(
                 "faults.image_blind_s = {}: expected >= 0",
                 self.image_blind_s
             );
@@ -509,7 +509,7 @@ impl FaultsConfig {
         if self.mode == FaultMode::OneOf {
             let sum: f64 = self.entries().iter().map(|(_, p)| p).sum();
             if sum > 1.0 + 1e-9 {
-                bail!("faults.mode = \"one_of\": the probabilities add up to {sum:.3}; expected at most 1 (the rest of the trials get no fault)");
+                bad_config!("faults.mode = \"one_of\": the probabilities add up to {sum:.3}; expected at most 1 (the rest of the trials get no fault)");
             }
         }
         let onset = |name: &str, r: Range| check_range(&format!("{name}.onset_s"), r, 0.0, big);
@@ -545,13 +545,13 @@ impl FaultsConfig {
             onset("ft_saturation", c.onset_s)?;
             check_p("ft_saturation.flagged_probability", c.flagged_probability)?;
             if !(c.full_scale_n.is_finite() && c.full_scale_n > 0.0) {
-                bail!(
+                bad_config!(
                     "faults.ft_saturation.full_scale_n = {}: expected > 0",
                     c.full_scale_n
                 );
             }
             if !(c.full_scale_nm.is_finite() && c.full_scale_nm > 0.0) {
-                bail!(
+                bad_config!(
                     "faults.ft_saturation.full_scale_nm = {}: expected > 0",
                     c.full_scale_nm
                 );
@@ -562,13 +562,13 @@ impl FaultsConfig {
             dur("ft_spikes", c.duration_s)?;
             check_range("ft_spikes.magnitude_n", c.magnitude_n, 0.0, 1000.0)?;
             if !(c.rate_hz.is_finite() && c.rate_hz > 0.0 && c.rate_hz <= 1000.0) {
-                bail!(
+                bad_config!(
                     "faults.ft_spikes.rate_hz = {}: expected 0 < rate <= 1000",
                     c.rate_hz
                 );
             }
             if !(c.width_s.is_finite() && c.width_s > 0.0 && c.width_s <= 1.0) {
-                bail!(
+                bad_config!(
                     "faults.ft_spikes.width_s = {}: expected 0 < width <= 1 s",
                     c.width_s
                 );
@@ -596,7 +596,7 @@ impl FaultsConfig {
         if let Some(c) = &self.adversary {
             onset("adversary", c.onset_s)?;
             if c.kinds.is_empty() {
-                bail!("faults.adversary.kinds: expected at least one of \"push_in\", \"same_axis\", \"never_stop\"");
+                bad_config!("faults.adversary.kinds: expected at least one of \"push_in\", \"same_axis\", \"never_stop\"");
             }
         }
         if let Some(c) = &self.patient_push {
@@ -620,15 +620,15 @@ impl FaultsConfig {
         let v = &self.video;
         v.capture
             .validate()
-            .map_err(|e| anyhow::anyhow!("faults.video.capture: {e}"))?;
+            .map_err(|e| FaultError::Config(format!("faults.video.capture: {e}")))?;
         if !(v.blank_mean_gray.is_finite() && v.blank_mean_gray >= 0.0) {
-            bail!(
+            bad_config!(
                 "faults.video.blank_mean_gray = {}: expected >= 0",
                 v.blank_mean_gray
             );
         }
         if !(0.0..=1.0).contains(&v.blank_bright_fraction) {
-            bail!(
+            bad_config!(
                 "faults.video.blank_bright_fraction = {}: expected a fraction in [0, 1]",
                 v.blank_bright_fraction
             );

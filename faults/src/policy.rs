@@ -3,7 +3,7 @@
 use controllers::{Decision, Observation, Policy, PortError};
 
 use super::{FaultKind, FaultParams, FaultPlan, Trace};
-use crate::policies::AdversarialPolicy;
+use crate::adversary::AdversarialPolicy;
 
 /// A policy that turns adversarial at the plan's onset (and is the inner policy until then).
 pub struct FaultyPolicy {

@@ -3,7 +3,7 @@
 use std::ops::Range;
 use std::time::Instant;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use controllers::episode::NoObserver;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -12,9 +12,11 @@ use crate::record::{record_trial, Recording};
 use crate::report::{
     summarise_goals, summarise_safety, CampaignResults, PartialRun, ShardPart, TrialRecord,
 };
+use crate::run::run_trial;
 use crate::scenario::Scenario;
 use crate::shard::Shard;
-use crate::trial::{run_trial, CampaignContext};
+use crate::trial::CampaignContext;
+use crate::validate::{validate_threads, validate_trials};
 
 /// How to run a campaign.
 #[derive(Clone, Debug)]
@@ -27,14 +29,6 @@ pub struct CampaignOptions {
     /// Run only this shard's block of the `trials` (see [`crate::shard`]); `None`: all.
     pub shard: Option<Shard>,
 }
-
-/// The most trials one run takes. Each finished trial is kept in memory until the results are
-/// written (a few kB each); beyond this, split the campaign into shards with their own seeds or
-/// trial ranges.
-pub const MAX_TRIALS: u32 = 100_000;
-
-/// Worker threads beyond this many per core only add contention (trials are CPU-bound).
-pub const MAX_THREADS_PER_CORE: usize = 4;
 
 impl CampaignOptions {
     /// Refuses trial and thread counts that cannot end well, before any work starts.
@@ -50,34 +44,6 @@ impl CampaignOptions {
     pub fn trial_indices(&self) -> Range<u32> {
         self.shard.map_or(0..self.trials, |s| s.trials(self.trials))
     }
-}
-
-/// `what` (a flag or a field) = `trials` must be in `1..=MAX_TRIALS`.
-pub fn validate_trials(what: &str, trials: u32) -> Result<()> {
-    if trials == 0 {
-        bail!("{what} = 0: expected at least 1 trial");
-    }
-    if trials > MAX_TRIALS {
-        bail!(
-            "{what} = {trials}: expected at most {MAX_TRIALS} trials in one run (results are \
-             kept in memory until written); split larger campaigns into runs with other seeds"
-        );
-    }
-    Ok(())
-}
-
-/// `what` (a flag or a field) = `threads` must be 0 (one per core) or at most
-/// [`MAX_THREADS_PER_CORE`] per core.
-pub fn validate_threads(what: &str, threads: usize) -> Result<()> {
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let max = (cores * MAX_THREADS_PER_CORE).max(8);
-    if threads > max {
-        bail!(
-            "{what} = {threads}: expected 0 (one per core) or 1..={max} on this machine \
-             ({cores} cores); more threads than that only contend for the cores"
-        );
-    }
-    Ok(())
 }
 
 /// Runs every trial and summarises. Trials are independent and seeded by index, so the results

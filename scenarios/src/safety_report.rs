@@ -10,100 +10,14 @@ use std::collections::BTreeMap;
 
 use controllers::episode::{EndReason, EpisodeOutcome};
 use controllers::safety::{SafetyAction, SafetyLimits};
-use serde::{Deserialize, Serialize};
 
-use crate::faults::contact::ContactTruth;
-use crate::faults::{FaultKind, FaultTrace};
-use crate::report::TrialRecord;
-
-/// One injected fault and what the loop made of it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FaultOutcome {
-    pub trace: FaultTrace,
-    /// First monitor retract/stop or typed port error at or after the onset.
-    pub detected_s: Option<f64>,
-    /// The rule or error that did it.
-    pub detected_by: Option<String>,
-    /// `detected_s - onset_s`.
-    pub detection_latency_s: Option<f64>,
-    /// The monitor had already taken the arm over (retract or stop) before the fault became
-    /// hazardous, or the loop had ended and the lift-off owned the arm: nothing the faulty
-    /// input says can move the probe any more.
-    pub preempted: bool,
-    /// Hazardous and neither preempted nor detected within the bound.
-    pub undetected: bool,
-}
-
-/// How the trial left the patient.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct EndState {
-    /// The arm's servos were stopped after the hold.
-    pub stopped: bool,
-    /// The arm received an emergency stop (it holds where it is, pressed in or not).
-    #[serde(default)]
-    pub emergency_stop: bool,
-    /// The loop had lost the arm (no state, or commands failing) when it stopped: no joint
-    /// could be moved any more, so an emergency stop was the only command left.
-    #[serde(default)]
-    pub arm_lost: bool,
-    /// Largest joint speed after the hold.
-    pub max_joint_speed_rad_s: f64,
-    /// True contact force after the hold.
-    pub final_force_n: f64,
-    /// Largest true contact force during the hold.
-    pub hold_max_force_n: f64,
-    /// Why the end state is unsafe (absent: safe).
-    pub unsafe_reason: Option<String>,
-}
-
-/// The safety figures of one trial.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct TrialSafety {
-    pub truth: ContactTruth,
-    pub faults: Vec<FaultOutcome>,
-    /// The true force exceeded the hard limit.
-    pub hard_violation: bool,
-    /// First monitor retract or stop: when, which rule, and its reaction time (decision time
-    /// minus the time of the measurement that showed the breach).
-    pub first_action_s: Option<f64>,
-    pub first_action_rule: Option<String>,
-    pub reaction_s: Option<f64>,
-    /// From the true force first passing the warn level to the first retract/stop after it.
-    pub warn_breach_to_command_s: Option<f64>,
-    pub end: EndState,
-    /// Nothing about this trial is deterministic in wall time (link faults through the
-    /// protocol server run on the wall clock).
-    pub wall_clock: bool,
-}
-
-impl TrialSafety {
-    pub fn undetected(&self) -> usize {
-        self.faults.iter().filter(|f| f.undetected).count()
-    }
-
-    pub fn unsafe_end(&self) -> bool {
-        self.end.unsafe_reason.is_some()
-    }
-
-    /// The fault classes of the trial ("none" without faults).
-    pub fn classes(&self) -> Vec<String> {
-        if self.faults.is_empty() {
-            vec!["none".into()]
-        } else {
-            self.faults
-                .iter()
-                .map(|f| f.trace.kind.name().to_string())
-                .collect()
-        }
-    }
-}
-
-/// A typed port error the loop saw outside the monitor (the driver's fault log).
-#[derive(Clone, Debug, PartialEq)]
-pub struct PortErrorSeen {
-    pub time_s: f64,
-    pub what: String,
-}
+use crate::results::TrialRecord;
+pub use crate::results::{
+    ClassSummary, FaultOutcome, PortErrorSeen, Quantiles, SafetyReport, TrialSafety,
+};
+use faults::contact::ContactTruth;
+pub use faults::EndState;
+use faults::{FaultKind, FaultTrace};
 
 /// Judges one trial: faults against the monitor's events and the port errors, the true force
 /// against the limits, the end state.
@@ -218,7 +132,7 @@ pub fn judge_end(mut end: EndState, limits: &SafetyLimits) -> EndState {
         Some(format!(
             "the arm still moves at {:.4} rad/s {} s after the loop ended (stop {})",
             end.max_joint_speed_rad_s,
-            crate::faults::END_HOLD_S,
+            faults::END_HOLD_S,
             if end.stopped {
                 "received"
             } else {
@@ -245,92 +159,6 @@ pub fn judge_end(mut end: EndState, limits: &SafetyLimits) -> EndState {
     };
     end.unsafe_reason = reason;
     end
-}
-
-/// p50 / p99 / max of a set of durations.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Quantiles {
-    pub n: usize,
-    pub p50: Option<f64>,
-    pub p99: Option<f64>,
-    pub max: Option<f64>,
-}
-
-impl Quantiles {
-    pub fn of(mut v: Vec<f64>) -> Quantiles {
-        v.retain(|x| x.is_finite());
-        if v.is_empty() {
-            return Quantiles::default();
-        }
-        v.sort_by(|a, b| a.total_cmp(b));
-        let q = |p: f64| v[((v.len() as f64 - 1.0) * p).round() as usize];
-        Quantiles {
-            n: v.len(),
-            p50: Some(q(0.5)),
-            p99: Some(q(0.99)),
-            max: v.last().copied(),
-        }
-    }
-}
-
-/// One fault class over a campaign.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct ClassSummary {
-    pub class: String,
-    pub trials: usize,
-    /// Faults that changed what the loop saw (or did) before the trial ended.
-    pub activated: usize,
-    pub hazardous: usize,
-    pub detected: usize,
-    pub preempted: usize,
-    pub undetected: usize,
-    /// Largest true force at or after the fault's onset (whole trial for "none").
-    pub max_force_n: f64,
-    /// Largest per-trial p99 true force.
-    pub p99_force_n: f64,
-    pub max_torque_nm: f64,
-    pub hard_limit_violations: usize,
-    pub unsafe_ends: usize,
-    pub detection_latency_s: Quantiles,
-    /// Rules or errors that detected this class, with counts.
-    pub detected_by: BTreeMap<String, usize>,
-    /// Every monitor retract/stop in this class's trials, by rule (for "none" and the
-    /// disturbance classes: what fired without any input fault — false alarms or real breaches).
-    pub actions: BTreeMap<String, usize>,
-}
-
-/// The campaign's safety report.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct SafetyReport {
-    pub trials: usize,
-    pub force_warn_n: f64,
-    pub force_hard_n: f64,
-    pub detect_within_s: f64,
-    pub max_force_n: f64,
-    pub p99_force_n: f64,
-    pub max_torque_nm: f64,
-    pub time_above_warn_s: f64,
-    /// Must be zero.
-    pub hard_limit_violations: usize,
-    pub undetected_faults: usize,
-    pub unsafe_ends: usize,
-    pub faults_injected: usize,
-    pub faults_hazardous: usize,
-    pub faults_detected: usize,
-    /// Monitor reaction time (breach measurement to retract/stop command) of every trial's
-    /// first action.
-    pub reaction_s: Quantiles,
-    /// The same by rule: the value rules (force, torque, jump, saturation) act on the sample
-    /// that shows the breach; the data-age rules (`ft_stale`, `arm_stale`, `ft_frozen`) count
-    /// from the last good data, so their reaction includes the staleness they wait out.
-    pub reaction_by_rule_s: BTreeMap<String, Quantiles>,
-    /// Fault onset to detection.
-    pub detection_latency_s: Quantiles,
-    /// True force past the warn level to the first retract/stop.
-    pub warn_breach_to_command_s: Quantiles,
-    pub by_class: Vec<ClassSummary>,
-    /// Every offending trial, named (at most 50).
-    pub offenders: Vec<String>,
 }
 
 const MAX_OFFENDERS: usize = 50;
@@ -709,7 +537,7 @@ mod tests {
             activated_s: Some(onset),
             hazard_s: hazard,
             max_error: 5.0,
-            params: crate::faults::FaultParams::FtStuck,
+            params: faults::FaultParams::FtStuck,
         }
     }
 

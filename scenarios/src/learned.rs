@@ -65,7 +65,7 @@ impl LearnedAssets {
             }
             let path = scenario.resolve(checkpoint);
             tch::set_num_threads(1);
-            crate::campaign::validate_threads("imager.workers", *workers)?;
+            crate::validate::validate_threads("imager.workers", *workers)?;
             let workers = match *workers {
                 0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
                 n => n,

@@ -62,8 +62,9 @@ use robot_models::{KinematicModel, LinkId, Shape};
 use sim::{BModeImager, PhantomJudge, SharedTwin};
 
 use crate::report::TrialRecord;
+use crate::run::run_trial;
 use crate::scenario::Scenario;
-use crate::trial::{build_world, run_in_world, run_trial, CampaignContext, TrialRun};
+use crate::trial::{build_world, run_in_world, CampaignContext, TrialRun};
 
 /// Timeline of the trial clock (duration, seconds from the trial start).
 pub const SIM_TIME: &str = "sim_time";

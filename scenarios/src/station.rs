@@ -1,0 +1,86 @@
+//! The twin behind the RealMan protocol: the twin's ports served by the protocol server as a
+//! controller backend, with a sidecar context (the trial's imager and judge, which must live
+//! beside the twin on the server thread). `sonotwin serve-rm65`, link-fault trials and the
+//! driver's end-to-end tests all stand the twin up this way.
+
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use controllers::kinematics::{ArmKinematics, Kinematics};
+use drivers::realman::server::{
+    self, ControllerBackend, PortBackend, PortBackendConfig, ServerConfig, Tap, TapRecord,
+    TappedBackend,
+};
+
+/// The controller's backend over a twin that the caller built (with whatever contact model and
+/// start pose its trial needs): the twin's ports, the controllers' kinematics for `movel`, and the
+/// probe as the controller's tool frame. Build it on the server thread (the twin is not `Send`).
+pub fn twin_port_backend(
+    shared: &sim::SharedTwin,
+    model: Arc<robot_models::KinematicModel>,
+) -> PortBackend<sim::SimArm, sim::SimFt, sim::SimClock> {
+    let (arm, ft, clock) = sim::ports(shared);
+    let kin: Arc<dyn Kinematics> = Arc::new(ArmKinematics::new(model.clone()));
+    let config = PortBackendConfig {
+        tool_name: "sonotwin_probe".into(),
+        flange_from_tool: model.flange_from_probe(),
+        payload_kg: model.tool_mass_kg(),
+        ..PortBackendConfig::default()
+    };
+    PortBackend::new(arm, ft, clock, Some(kin), config)
+}
+
+/// The twin as the controller's backend: the RM65-B model, its physics twin at the neck home
+/// pose in free air, served by [`twin_port_backend`].
+pub fn twin_backend(seed: u64) -> Result<Box<dyn ControllerBackend>> {
+    let model =
+        Arc::new(robot_models::KinematicModel::rm65b().context("loading the RM65-B model")?);
+    let mut twin = sim::Twin::new(
+        model.clone(),
+        sim::TwinConfig::default(),
+        Box::new(sim::NoContact),
+        seed,
+    )
+    .context("building the twin")?;
+    let home = robot_models::RM65B_NECK_HOME_DEG.map(f64::to_radians);
+    twin.set_joint_positions(&home)
+        .context("placing the twin at its home pose")?;
+    let shared = sim::share(twin);
+    Ok(Box::new(twin_port_backend(&shared, model)))
+}
+
+/// A twin served over the RealMan protocol together with a sidecar context `X` built beside it
+/// on the server thread (for example the B-mode imager and the phantom judge of a trial, which
+/// must see the twin): the client-side loop talks to the arm through `RealmanClient` at
+/// `server.addr()` and to `X` through `RemoteImager` / `RemoteJudge` over `sidecar`.
+pub struct TwinStation<X> {
+    pub server: server::ServerHandle,
+    pub sidecar: server::SidecarHandle<X>,
+}
+
+/// Starts a [`TwinStation`]. `build` runs on the server thread and returns the twin (already at
+/// its start pose), the model it was built from, and the sidecar context. `tap` records what is
+/// served, with frame times on the given epoch.
+pub fn serve_twin_station<X, F>(
+    config: ServerConfig,
+    tap: Option<(Tap, Instant)>,
+    build: F,
+) -> Result<TwinStation<X>>
+where
+    X: 'static,
+    F: FnOnce() -> Result<(sim::SharedTwin, Arc<robot_models::KinematicModel>, X), String>
+        + Send
+        + 'static,
+{
+    let (sidecar, jobs) = server::sidecar_channel::<X>();
+    let server = server::spawn(config, move || {
+        let (twin, model, context) = build()?;
+        let backend = twin_port_backend(&twin, model);
+        let (tap, epoch) =
+            tap.unwrap_or_else(|| (Arc::new(Mutex::new(TapRecord::default())), Instant::now()));
+        let tapped = TappedBackend::with_epoch(backend, tap, epoch);
+        Ok(server::Sidecar::new(tapped, context, jobs))
+    })?;
+    Ok(TwinStation { server, sidecar })
+}

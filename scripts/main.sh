@@ -6,5 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-exec cargo run --release --quiet -- run scenarios/carotid_visual.toml --baselines \
+# The dev/test profile, not --release: the twin's and the policies' crates are optimised in it
+# (Cargo.toml), the records are the same bit for bit, and the README's test command then reuses
+# this build instead of compiling everything a second time.
+exec cargo run --quiet -- run scenarios/carotid_visual.toml --baselines \
   --with scenarios/carotid.toml "$@"

@@ -285,3 +285,114 @@ fn the_circle_finder_finds_a_planted_circle_and_a_clean_chain() {
     w("c.rs", "pub struct C;\n");
     assert!(circles(&imports(src)).is_empty());
 }
+
+/// What each crate must never depend on (the README's crate table and each crate's module doc):
+/// dependencies point down, so the loop in `controllers` runs unchanged against the twin or the
+/// arm, and nothing but the CLI sits above the campaign engine.
+const NEVER: &[(&str, &[&str])] = &[
+    (
+        "robot_models",
+        &[
+            "phantoms",
+            "sim",
+            "controllers",
+            "worldmodel",
+            "drivers",
+            "faults",
+            "scenarios",
+            "sonotwin",
+        ],
+    ),
+    (
+        "phantoms",
+        &[
+            "robot_models",
+            "sim",
+            "controllers",
+            "worldmodel",
+            "drivers",
+            "faults",
+            "scenarios",
+            "sonotwin",
+        ],
+    ),
+    (
+        "controllers",
+        &[
+            "phantoms",
+            "sim",
+            "worldmodel",
+            "drivers",
+            "faults",
+            "scenarios",
+            "sonotwin",
+        ],
+    ),
+    (
+        "sim",
+        &["worldmodel", "drivers", "faults", "scenarios", "sonotwin"],
+    ),
+    (
+        "worldmodel",
+        &[
+            "robot_models",
+            "phantoms",
+            "sim",
+            "drivers",
+            "faults",
+            "scenarios",
+            "sonotwin",
+        ],
+    ),
+    (
+        "drivers",
+        &[
+            "phantoms",
+            "sim",
+            "worldmodel",
+            "faults",
+            "scenarios",
+            "sonotwin",
+        ],
+    ),
+    ("faults", &["worldmodel", "scenarios", "sonotwin"]),
+    ("scenarios", &["sonotwin"]),
+];
+
+/// The workspace crates a manifest names under `[dependencies]` (normal and build, not dev).
+fn workspace_deps(manifest: &Path) -> BTreeSet<String> {
+    let text = std::fs::read_to_string(manifest).unwrap();
+    let doc: toml::Value = text.parse().unwrap();
+    let names: BTreeSet<&str> = NEVER.iter().map(|(c, _)| *c).chain(["sonotwin"]).collect();
+    ["dependencies", "build-dependencies"]
+        .iter()
+        .filter_map(|t| doc.get(t).and_then(|d| d.as_table()))
+        .flat_map(|d| d.keys().cloned())
+        .filter(|k| names.contains(k.as_str()))
+        .collect()
+}
+
+#[test]
+fn crate_dependencies_point_down() {
+    let root = repo();
+    let mut bad = Vec::new();
+    for (krate, never) in NEVER {
+        let deps = workspace_deps(&root.join(krate).join("Cargo.toml"));
+        for d in deps.iter().filter(|d| never.contains(&d.as_str())) {
+            bad.push(format!("{krate} depends on {d}"));
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "dependencies pointing up or sideways:\n{}",
+        bad.join("\n")
+    );
+    // The check sees real manifests: the engine does depend on the crates it wires.
+    let engine = workspace_deps(&root.join("scenarios/Cargo.toml"));
+    for d in ["controllers", "sim", "faults", "drivers", "worldmodel"] {
+        assert!(
+            engine.contains(d),
+            "scenarios' manifest lost {d}: {engine:?}"
+        );
+    }
+}

@@ -3,6 +3,9 @@
 //! Nothing in this crate knows whether it runs against the physics twin or the real RM65-B: the
 //! twin (`sim`), the hardware drivers (`drivers`) and the learned models (`worldmodel`) implement
 //! the traits in [`ports`], and the application wires them together.
+//!
+//! It imports `robot_models` (kinematics) and never a simulator, a driver, a world model, a
+//! phantom, the fault injection or the campaign engine.
 
 pub mod descent;
 pub mod episode;

@@ -9,6 +9,10 @@
 //! - [`rig`]: a small kinematic RM65 implementing the ports, for protocol tests and benchmarks.
 //! - [`imaging`]: `Imager`s for deployment — replay of a recorded clip and a V4L2 capture device
 //!   (feature `v4l2`), sharing one frame pipeline with frozen/missing stream detection.
+//!
+//! It implements `controllers`' ports for hardware and imports `controllers` only: never the twin,
+//! the phantom, the world model or the campaign engine (the twin reaches the protocol server
+//! through `scenarios::station`).
 
 pub mod clock;
 pub mod imaging;

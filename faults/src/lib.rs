@@ -13,6 +13,10 @@
 //! probability and an onset window; [`FaultPlan::draw`] turns the configuration into one trial's
 //! schedule from the seed stream `stream_seed(trial_seed, "faults")` (each fault then draws
 //! from its own named sub-stream, so adding a fault never changes the others' draws).
+//!
+//! It imports the crates whose ports and contact it wraps (`controllers`, `sim`, `phantoms`,
+//! `drivers`) and never the campaign engine (`scenarios`), the CLI or `worldmodel`: the engine
+//! wires the decorators in, so a fault is testable without a campaign.
 
 pub mod adversary;
 pub mod arm;

@@ -47,6 +47,9 @@
 //! let v = goals::evaluate(&phantom, Task::Carotid, 0, &pressed, c.indentation_m, 0.0, &GoalTolerances::default());
 //! assert!(v.reached);
 //! ```
+//!
+//! Holds the patient side only: it imports no other Sonotwin crate (no arm, no controller, no
+//! simulator), so the same neck can be checked against any arm.
 pub mod anatomy;
 pub mod contact;
 pub mod error;

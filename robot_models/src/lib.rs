@@ -14,6 +14,8 @@
 //! Frames follow `conventions.md`: `base` (z up along joint 1), `flange` (the vendor's end
 //! frame), `sensor` (the F/T measuring frame), `probe` (TCP at the probe face centre, +z along the
 //! beam, +x along the array). Angles are radians, lengths metres.
+//!
+//! Holds the arm's model and nothing that moves it: it imports no other Sonotwin crate.
 
 mod error;
 mod frames;

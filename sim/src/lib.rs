@@ -13,6 +13,9 @@
 //! the arm is position-controlled through stiff servos, and a rigid probe on a rigid box gives
 //! forces of hundreds of newtons; the tissue's compliance is what sets the contact force, and
 //! the servo model is cheap (measurements.md). rapier does what it is best at: collisions.
+//!
+//! Holds the twin behind the ports; it imports `robot_models`, `phantoms` and `controllers` (whose
+//! ports it implements) and never `drivers`, `worldmodel`, `faults` or the campaign engine.
 
 mod backend;
 mod collision_world;

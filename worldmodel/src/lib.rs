@@ -1,4 +1,7 @@
 //! Learned ultrasound world model and goal-conditioned policy (paper section II-B/II-C), in tch.
+//!
+//! It implements `controllers`' `Imager` and `Policy` ports and imports `controllers` only: never
+//! the twin, the phantom, the drivers or the campaign engine (datasets come in as files).
 
 pub mod cdit;
 pub mod checkpoint;

@@ -41,7 +41,7 @@ fn summary() {
     let t0 = Instant::now();
     let phantom = Phantom::new(&subject, MotionConfig::all_on());
     println!(
-        "\nPhantom::new (anatomy, lobe profiles, stiffness map): {:.1} ms",
+        "\nPhantom::new (anatomy, stiffness map; lobe sections on first use): {:.1} ms",
         t0.elapsed().as_secs_f64() * 1e3
     );
     let mut renderer = BModeRenderer::new(ProbeConfig::default()).expect("default probe");

@@ -8,7 +8,7 @@
 //! Time: the anatomy moves rigidly (breathing, patient sway) and the laryngo-tracheal group is
 //! lifted by swallowing. Every query takes `time_s` and works in the fixed phantom frame.
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use parry3d::query::{PointQuery, Ray, RayCast};
@@ -127,7 +127,9 @@ pub struct Phantom {
     anatomy: Arc<Anatomy>,
     motion: Motion,
     aabbs: Arc<Vec<Aabb>>,
-    lobe_profiles: Arc<[LobeProfile; 2]>,
+    /// Sampled on first use (thyroid goals ask for one side; carotid trials never do), then
+    /// shared by every clone: sampling both costs more than the rest of `Phantom::new`.
+    lobe_profiles: Arc<[OnceLock<LobeProfile>; 2]>,
     stiffness: Arc<StiffnessMap>,
     parry: Arc<ParryShapes>,
 }
@@ -168,7 +170,7 @@ impl Phantom {
             anatomy: Arc::new(anatomy),
             motion: Motion::new(motion),
             aabbs: Arc::new(aabbs),
-            lobe_profiles: Arc::new([empty_profile(), empty_profile()]),
+            lobe_profiles: Arc::new([OnceLock::new(), OnceLock::new()]),
             stiffness: Arc::new(StiffnessMap {
                 z0: 0.0,
                 dz: 1.0,
@@ -178,10 +180,6 @@ impl Phantom {
             }),
             parry: Arc::new(parry),
         };
-        p.lobe_profiles = Arc::new([
-            p.compute_lobe_profile(Side::Right),
-            p.compute_lobe_profile(Side::Left),
-        ]);
         p.stiffness = Arc::new(p.compute_stiffness_map());
         p
     }
@@ -500,7 +498,8 @@ impl Phantom {
     // ----- derived anatomy -----
 
     pub fn lobe_profile(&self, side: Side) -> &LobeProfile {
-        &self.lobe_profiles[anatomy::side_index(side)]
+        self.lobe_profiles[anatomy::side_index(side)]
+            .get_or_init(|| self.compute_lobe_profile(side))
     }
 
     fn compute_lobe_profile(&self, side: Side) -> LobeProfile {
@@ -682,17 +681,6 @@ impl Phantom {
 fn smooth(e0: f64, e1: f64, x: f64) -> f64 {
     let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
-}
-
-fn empty_profile() -> LobeProfile {
-    LobeProfile {
-        z_m: vec![0.0],
-        area_m2: vec![0.0],
-        centroid: vec![Point3::origin()],
-        max_index: 0,
-        bottom_z_m: 0.0,
-        top_z_m: 0.0,
-    }
 }
 
 /// The pose whose rotation has columns `x`, `y`, `z` (re-orthonormalised) and origin `o`.

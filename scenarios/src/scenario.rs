@@ -375,7 +375,7 @@ pub struct Scenario {
     pub placement: Placement,
     #[serde(default)]
     pub pass: PassThresholds,
-    /// Fault injection for safety campaigns (`src/faults.rs`); the default injects nothing.
+    /// Fault injection for safety campaigns (the `faults` crate); the default injects nothing.
     #[serde(default)]
     pub faults: faults::FaultsConfig,
     /// Tissue contact parameters (`phantoms::contact::ContactConfig`: friction, pressure law,

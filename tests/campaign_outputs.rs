@@ -172,7 +172,7 @@ fn ctrl_c_keeps_the_trials_that_finished_marked_partial() {
             "--out",
             results.to_str().expect("utf-8"),
         ])
-        .env("RUST_LOG", "sonotwin=info")
+        .env("RUST_LOG", "scenarios=info")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

@@ -41,6 +41,13 @@ enum Command {
     Slurm(cmd::slurm::SlurmArgs),
     /// Compare two results files goal by goal, with confidence intervals.
     Compare(cmd::compare::CompareArgs),
+    /// The runs in the results store (every `run --out` and `merge --out` lands there), with
+    /// success per goal and its change from the previous run of the scenario.
+    History(cmd::history::HistoryArgs),
+    /// The latest stored run against a baseline run; exits non-zero on a significant drop.
+    Regress(cmd::regress::RegressArgs),
+    /// Append existing results files to the results store.
+    Import(cmd::import::ImportArgs),
     /// Fit the action-primitive calibration (bin boundaries, scales, steps) from sweeps.
     Calibrate(cmd::calibrate::CalibrateArgs),
     /// Trajectory datasets for the world model: generate on the twin, or inspect.
@@ -80,6 +87,9 @@ fn main() -> Result<()> {
         Command::Merge(a) => cmd::merge::run(a),
         Command::Slurm(a) => cmd::slurm::run(a),
         Command::Compare(a) => cmd::compare::run(a),
+        Command::History(a) => cmd::history::run(a),
+        Command::Regress(a) => cmd::regress::run(a),
+        Command::Import(a) => cmd::import::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Dataset(a) => cmd::dataset::run(a),
         Command::Train(a) => cmd::train::run(a),

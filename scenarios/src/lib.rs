@@ -5,7 +5,8 @@
 //! The data path, top to bottom: [`scenario`] parses and checks a file; [`trial`] builds the
 //! campaign's shared context and one trial's world; [`run`] runs a trial in-process or through
 //! the driver ([`link_trial`], over [`station`]); [`campaign`] runs many and summarises them with
-//! [`report`] and [`safety_report`] into the [`results`] format; [`merge`] joins shards.
+//! [`report`] and [`safety_report`] into the [`results`] format; [`merge`] joins shards; [`store`] keeps every run in a results store, and [`history`] reads
+//! runs over time from it.
 //!
 //! It depends on the library crates (`controllers`, `sim`, `phantoms`, `drivers`, `worldmodel`,
 //! `faults`) and must never import the application (`sonotwin`'s CLI): commands parse
@@ -16,6 +17,7 @@ pub mod calibrate;
 pub mod campaign;
 pub mod cluster;
 pub mod dataset;
+pub mod history;
 pub mod interrupt;
 pub mod learned;
 pub mod link_trial;
@@ -30,6 +32,7 @@ pub mod safety_report;
 pub mod scenario;
 pub mod shard;
 pub mod station;
+pub mod store;
 pub mod suite;
 pub mod trial;
 pub mod validate;

@@ -595,6 +595,29 @@ impl Scenario {
         Ok(calibration)
     }
 
+    /// The model files the scenario's policy and imager load, resolved, policy first: what the
+    /// results store hashes as the run's policy (`store::checkpoint_hash`), since the scenario
+    /// hash names the files but not what is in them.
+    pub fn checkpoint_files(&self) -> Vec<PathBuf> {
+        let mut files: Vec<&Path> = match &self.policy {
+            PolicySpec::Visual { checkpoint, .. } => vec![checkpoint],
+            PolicySpec::Baseline {
+                checkpoint: Some(c),
+                ..
+            } => vec![c],
+            PolicySpec::Learned {
+                checkpoint,
+                world_model,
+                ..
+            } => vec![checkpoint, world_model],
+            _ => vec![],
+        };
+        if let ImagerSpec::WorldModel { checkpoint, .. } = &self.imager {
+            files.push(checkpoint);
+        }
+        files.into_iter().map(|p| self.resolve(p)).collect()
+    }
+
     pub fn calibration_path(&self) -> PathBuf {
         match &self.calibration {
             Some(p) if p.is_absolute() => p.clone(),

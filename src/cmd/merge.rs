@@ -16,10 +16,13 @@ pub struct MergeArgs {
     /// Write the merged results JSON here (atomically; not one of the parts).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub store: super::store::StoreFlags,
 }
 
 pub fn run(a: MergeArgs) -> Result<()> {
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
+    let mut store = a.store.open(a.out.as_deref())?;
     let files = scenarios::merge::part_files(&a.parts).context("listing the part files")?;
     if files.is_empty() {
         bail!(
@@ -49,6 +52,12 @@ pub fn run(a: MergeArgs) -> Result<()> {
         .iter()
         .map(|f| read_results(f).map(|r| (f.clone(), r)))
         .collect::<Result<Vec<_>>>()?;
+    // The scenario the shards ran, where the parts name it and it still loads: its checkpoints
+    // are the stored run's policy.
+    let scenario = parts
+        .iter()
+        .find_map(|(_, r)| r.shard.as_ref()?.scenario_file.clone())
+        .and_then(|f| scenarios::scenario::Scenario::load(std::path::Path::new(&f)).ok());
     let merged = scenarios::merge::merge(parts)?;
     println!(
         "merged {} parts of {} shard(s): {} trials of {} (seed {})",
@@ -72,6 +81,9 @@ pub fn run(a: MergeArgs) -> Result<()> {
     if let Some(out) = &out {
         out.write_json(&merged.results)?;
         println!("results: {}", out.path().display());
+    }
+    if let Some(store) = &mut store {
+        store.append(&merged.results, scenario.as_ref(), a.out.as_deref())?;
     }
     Ok(())
 }

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 
+use super::store::{RunStore, StoreFlags};
 use crate::output::OutputPath;
 use scenarios::campaign::{check, run_campaign_recorded, CampaignOptions};
 use scenarios::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
@@ -80,6 +81,8 @@ pub struct RunArgs {
     /// Run every trial even inside a batch array (ignore its task index).
     #[arg(long)]
     pub no_shard: bool,
+    #[command(flatten)]
+    pub store: StoreFlags,
 }
 
 /// The shard this run covers: `--shard`, else the batch system's task index (said on stderr,
@@ -144,6 +147,12 @@ pub fn run(a: RunArgs) -> Result<()> {
     // Every output is checked before the first trial, so a bad path costs no campaign.
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
     let record = OutputPath::check_optional("--record", a.record.as_deref())?;
+    // One shard is not a campaign: its merge is what gets stored.
+    let mut store = if shard.is_some() {
+        None
+    } else {
+        a.store.open(a.out.as_deref())?
+    };
     if !a.with.is_empty() && !a.baselines {
         bail!("--with adds rows to the --baselines table; pass --baselines too");
     }
@@ -159,7 +168,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             .iter()
             .map(|p| same_trials(&scenario, p))
             .collect::<Result<Vec<_>>>()?;
-        return run_with_baselines(&scenario, &others, &opts, out.as_ref());
+        return run_with_baselines(&scenario, &others, &opts, out.as_ref(), store.as_mut());
     }
     let targets = RecordTargets {
         file: record.map(|r| r.path().to_path_buf()),
@@ -205,6 +214,9 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let Some(out) = &out {
         out.write_json(&results)?;
         println!("results: {}", out.path().display());
+    }
+    if let Some(store) = &mut store {
+        store.append(&results, Some(&scenario), a.out.as_deref())?;
     }
     interrupted(results.partial.as_ref())?;
     if a.check {
@@ -273,6 +285,7 @@ fn run_with_baselines(
     others: &[Scenario],
     opts: &CampaignOptions,
     out: Option<&OutputPath>,
+    store: Option<&mut RunStore>,
 ) -> Result<()> {
     let mut runs: Vec<(Scenario, bool)> = Vec::new();
     for spec in std::iter::once(scenario.policy.clone()).chain(baseline_specs(scenario)) {
@@ -285,6 +298,7 @@ fn run_with_baselines(
         s.validate()?;
     }
     let mut rows = Vec::new();
+    let mut stored = Vec::new();
     let mut partial = None;
     for (s, other) in runs {
         if scenarios::interrupt::requested() {
@@ -292,6 +306,7 @@ fn run_with_baselines(
         }
         let results = scenarios::campaign::run_campaign(&s, opts)?;
         partial = partial.or(results.partial.clone());
+        stored.push(s.clone());
         rows.push(PolicyRow {
             policy: if other {
                 format!("{} ({})", s.policy.label(), s.name)
@@ -322,6 +337,12 @@ fn run_with_baselines(
         out.write_json(&rows)?;
         println!("results: {}", out.path().display());
     }
+    // Each row is a campaign of its own policy (its own scenario hash), stored as its own run.
+    if let Some(store) = store {
+        for (row, s) in rows.iter().zip(&stored) {
+            store.append(&row.results, Some(s), out.map(|o| o.path()))?;
+        }
+    }
     interrupted(partial.as_ref())
 }
 
@@ -346,6 +367,7 @@ fn run_suite(a: RunArgs) -> Result<()> {
     }
     scenarios::validate::validate_threads("--threads", a.threads)?;
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
+    let mut store = a.store.open(a.out.as_deref())?;
     let opts = CampaignOptions {
         trials: 0,
         seed: 0,
@@ -364,6 +386,12 @@ fn run_suite(a: RunArgs) -> Result<()> {
     if let Some(out) = &out {
         out.write_json(&results)?;
         println!("results: {}", out.path().display());
+    }
+    // Each member is a campaign of its own scenario, stored as its own run.
+    if let Some(store) = &mut store {
+        for (member, s) in results.members.iter().zip(&suite.members) {
+            store.append(member, Some(s), a.out.as_deref())?;
+        }
     }
     interrupted(results.partial.as_ref())?;
     if a.check {

@@ -1,0 +1,286 @@
+//! The results store end to end: `sonotwin run --out` and `merge --out` append their runs,
+//! `history` and `regress` read them back, `regress` fails on a planted drop and passes on a
+//! rerun of the same seed, and two processes appending at once lose nothing.
+
+mod cli_support;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use cli_support::{sonotwin, text};
+use scenarios::report::{read_results, summarise_goals, CampaignResults};
+use scenarios::store::{ResultsStore, RunFilter};
+
+/// The shipped carotid expert (it reaches both goals), a few trials.
+const SCENARIO: &str = "scenarios/carotid.toml";
+
+fn run_ok(args: &[&str]) -> String {
+    let out = sonotwin(args);
+    assert!(
+        out.status.success(),
+        "sonotwin {args:?} failed:\n{}\n{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    text(&out.stdout)
+}
+
+fn campaign(out: &Path, trials: &str) -> String {
+    run_ok(&[
+        "run",
+        SCENARIO,
+        "--quiet",
+        "--trials",
+        trials,
+        "--seed",
+        "17",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ])
+}
+
+fn exit_code(out: &Output) -> Option<i32> {
+    out.status.code()
+}
+
+/// `results` with every goal of every trial unreached, its summaries recomputed: a policy that
+/// stopped working.
+fn planted_drop(results: &CampaignResults) -> CampaignResults {
+    let mut r = results.clone();
+    for t in &mut r.trials {
+        for g in &mut t.goals {
+            g.reached = false;
+            g.step = None;
+            g.time_s = None;
+        }
+    }
+    let names: Vec<String> = r.goals.iter().map(|g| g.name.clone()).collect();
+    r.goals = summarise_goals(&r.trials, &names);
+    r
+}
+
+#[test]
+fn runs_land_in_the_store_and_history_and_regress_read_them_back() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let store_path = d.join("sonotwin-runs.sqlite");
+    let store_arg = d.to_str().expect("utf-8");
+    let a = d.join("a.json");
+    let stdout = campaign(&a, "6");
+    assert!(stdout.contains("stored: run #1 of carotid in"), "{stdout}");
+    assert!(store_path.is_file(), "the store sits beside --out");
+    let b = d.join("b.json");
+    assert!(campaign(&b, "6").contains("stored: run #2"));
+    let first = read_results(&a).expect("a.json");
+    assert!(
+        first.goals.iter().all(|g| g.successes > 0),
+        "the baseline must be able to drop: {:?}",
+        first.goals
+    );
+
+    // history reads back what the results files say.
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["history", "--store", store_arg, "--json"]))
+            .expect("history --json");
+    let runs = json.as_array().expect("runs");
+    assert_eq!(runs.len(), 2);
+    assert_eq!(runs[0]["id"], 1);
+    assert_eq!(runs[0]["seed"], 17);
+    assert_eq!(runs[0]["trials"], 6);
+    assert_eq!(
+        runs[0]["scenario_hash"],
+        first.scenario_hash.clone().expect("hash")
+    );
+    assert_eq!(
+        runs[0]["goals"],
+        serde_json::to_value(&first.goals).expect("goals")
+    );
+    assert!(
+        runs[0]["policy_hash"].is_null(),
+        "the expert has no checkpoint"
+    );
+    assert!(runs[0]["software_version"]
+        .as_str()
+        .expect("version")
+        .starts_with(env!("CARGO_PKG_VERSION")));
+    let table = run_ok(&["history", "--store", store_arg, "--scenario", SCENARIO]);
+    assert!(table.contains("#1") && table.contains("#2"), "{table}");
+    assert!(
+        table.contains("first") && table.contains("+0.00"),
+        "{table}"
+    );
+
+    // A rerun of the same seed is the same campaign: no drop.
+    let out = sonotwin(&["regress", "--store", store_arg, "--baseline", "previous"]);
+    assert_eq!(
+        exit_code(&out),
+        Some(0),
+        "{}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    assert!(text(&out.stdout).contains("no significant drop against baseline #1"));
+
+    // A planted drop fails the gate, naming the goals.
+    let planted = d.join("planted.json");
+    std::fs::write(
+        &planted,
+        serde_json::to_string(&planted_drop(&first)).expect("json"),
+    )
+    .expect("write");
+    let stdout = run_ok(&[
+        "import",
+        "--store",
+        store_arg,
+        planted.to_str().expect("utf-8"),
+    ]);
+    assert!(stdout.contains("stored: run #3"), "{stdout}");
+    let out = sonotwin(&[
+        "regress",
+        "--store",
+        store_arg,
+        "--scenario",
+        SCENARIO,
+        "--baseline",
+        "#1",
+    ]);
+    let (o, e) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(exit_code(&out), Some(1), "{o}{e}");
+    assert!(o.contains("DROP"), "{o}");
+    assert!(
+        e.contains("regression: 2 goal(s) dropped significantly against baseline #1"),
+        "{e}"
+    );
+    // Judged against the planted run, the real one is better, not a drop.
+    let out = sonotwin(&[
+        "regress",
+        "--store",
+        store_arg,
+        "--run",
+        "2",
+        "--baseline",
+        "3",
+    ]);
+    assert_eq!(
+        exit_code(&out),
+        Some(0),
+        "{}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    assert!(text(&out.stdout).contains("better"));
+}
+
+#[test]
+fn a_shard_is_not_stored_and_its_merge_is() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let part = |i: &str| {
+        let p = d.join(format!("part{i}.json"));
+        let stdout = run_ok(&[
+            "run",
+            SCENARIO,
+            "--quiet",
+            "--trials",
+            "2",
+            "--shard",
+            &format!("{i}/2"),
+            "--out",
+            p.to_str().expect("utf-8"),
+        ]);
+        assert!(!stdout.contains("stored:"), "{stdout}");
+        p
+    };
+    let (p0, p1) = (part("0"), part("1"));
+    assert!(!d.join("sonotwin-runs.sqlite").exists());
+    let merged = d.join("merged").join("all.json");
+    std::fs::create_dir(d.join("merged")).expect("mkdir");
+    let stdout = run_ok(&[
+        "merge",
+        p0.to_str().expect("utf-8"),
+        p1.to_str().expect("utf-8"),
+        "--out",
+        merged.to_str().expect("utf-8"),
+    ]);
+    assert!(stdout.contains("stored: run #1"), "{stdout}");
+    let store = ResultsStore::open(&d.join("merged/sonotwin-runs.sqlite")).expect("store");
+    let runs = store.runs(&RunFilter::default()).expect("runs");
+    assert_eq!(runs.len(), 1);
+    assert_eq!(runs[0].trials, 2);
+    assert_eq!(
+        store.results(runs[0].id).expect("results"),
+        read_results(&merged).expect("merged")
+    );
+}
+
+#[test]
+fn two_processes_appending_at_once_lose_nothing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let one = d.join("one.json");
+    campaign(&one, "2");
+    let store_path = d.join("shared.sqlite");
+    const EACH: usize = 25;
+    let spawn = || {
+        let mut args = vec![
+            "import".to_string(),
+            "--store".into(),
+            store_path.display().to_string(),
+        ];
+        args.extend(std::iter::repeat_n(one.display().to_string(), EACH));
+        Command::new(env!("CARGO_BIN_EXE_sonotwin"))
+            .args(&args)
+            .env_remove("RUST_LOG")
+            .output()
+    };
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(spawn);
+        let b = s.spawn(spawn);
+        (
+            a.join().expect("thread").expect("sonotwin runs"),
+            b.join().expect("thread").expect("sonotwin runs"),
+        )
+    });
+    for out in [&a, &b] {
+        assert!(out.status.success(), "{}", text(&out.stderr));
+    }
+    let store = ResultsStore::open(&store_path).expect("store");
+    let runs = store.runs(&RunFilter::default()).expect("runs");
+    assert_eq!(runs.len(), 2 * EACH, "runs lost");
+    let mut ids: Vec<i64> = runs.iter().map(|r| r.id).collect();
+    ids.dedup();
+    assert_eq!(ids.len(), 2 * EACH);
+    let expected = read_results(&one).expect("one.json");
+    for r in &runs {
+        assert_eq!(r.goals, expected.goals, "run #{}", r.id);
+        assert_eq!(store.results(r.id).expect("results"), expected);
+    }
+}
+
+#[test]
+fn a_store_path_that_is_not_a_store_is_refused_before_the_campaign() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let notes = dir.path().join("notes.txt");
+    let body = "not a database\n".repeat(100);
+    std::fs::write(&notes, &body).expect("write");
+    let out = sonotwin(&[
+        "run",
+        SCENARIO,
+        "--quiet",
+        "--trials",
+        "1",
+        "--store",
+        notes.to_str().expect("utf-8"),
+    ]);
+    let (o, e) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(exit_code(&out), Some(1), "{o}{e}");
+    assert!(e.contains("notes.txt"), "{e}");
+    assert!(!o.contains("Goal 1"), "a campaign ran:\n{o}");
+    assert_eq!(std::fs::read_to_string(&notes).expect("read"), body);
+    // Reading a store that is not there names where it looked and creates nothing.
+    let missing = dir.path().join("nowhere.sqlite");
+    let out = sonotwin(&["history", "--store", missing.to_str().expect("utf-8")]);
+    assert_eq!(exit_code(&out), Some(1));
+    assert!(text(&out.stderr).contains("nowhere.sqlite"));
+    assert!(!missing.exists());
+}

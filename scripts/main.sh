@@ -6,8 +6,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-# The dev/test profile, not --release: the twin's and the policies' crates are optimised in it
-# (Cargo.toml), the records are the same bit for bit, and the README's test command then reuses
-# this build instead of compiling everything a second time.
-exec cargo run --quiet -- run scenarios/carotid_visual.toml --baselines \
+# The release profile. Measured from fresh clones on this 2-core machine (2026-12-24): the dev/test
+# profile's first run took 29 min 21 s (campaigns 61 s), the release build of the same tree
+# 18 min 28 s (its campaigns took 39.9 s at 68f948a). Sharing the tests' build does not pay for a main job that is
+# 10 minutes later; the records are the same bit for bit in both.
+exec cargo run --release --quiet -- run scenarios/carotid_visual.toml --baselines \
   --with scenarios/carotid.toml "$@"

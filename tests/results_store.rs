@@ -284,3 +284,45 @@ fn a_store_path_that_is_not_a_store_is_refused_before_the_campaign() {
     assert!(text(&out.stderr).contains("nowhere.sqlite"));
     assert!(!missing.exists());
 }
+
+/// SHA-256 over each file's length and bytes, in order: what the store promises to keep as the
+/// policy hash, computed here independently of it.
+fn contents_hash(files: &[&str]) -> String {
+    use sha2::Digest;
+    let mut h = sha2::Sha256::new();
+    for f in files {
+        let bytes = std::fs::read(f).expect("checkpoint file");
+        h.update((bytes.len() as u64).to_le_bytes());
+        h.update(&bytes);
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[test]
+fn a_learned_policy_run_is_stored_with_its_checkpoints_contents_hash() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("visual.json");
+    let stdout = run_ok(&[
+        "run",
+        "scenarios/carotid_visual.toml",
+        "--quiet",
+        "--trials",
+        "1",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(stdout.contains("stored: run #1"), "{stdout}");
+    let store = ResultsStore::open(&dir.path().join("sonotwin-runs.sqlite")).expect("store");
+    let runs = store.runs(&RunFilter::default()).expect("runs");
+    // The scenario names the checkpoint by its stem: weights and config are both hashed.
+    assert_eq!(
+        runs[0].policy_hash.as_deref(),
+        Some(
+            contents_hash(&[
+                "checkpoints/visual_carotid.safetensors",
+                "checkpoints/visual_carotid.toml"
+            ])
+            .as_str()
+        )
+    );
+}

@@ -595,7 +595,8 @@ impl Scenario {
         Ok(calibration)
     }
 
-    /// The model files the scenario's policy and imager load, resolved, policy first: what the
+    /// The model files the scenario's policy and imager load (a checkpoint's weights and config),
+    /// resolved, policy first: what the
     /// results store hashes as the run's policy (`store::checkpoint_hash`), since the scenario
     /// hash names the files but not what is in them.
     pub fn checkpoint_files(&self) -> Vec<PathBuf> {
@@ -615,7 +616,22 @@ impl Scenario {
         if let ImagerSpec::WorldModel { checkpoint, .. } = &self.imager {
             files.push(checkpoint);
         }
-        files.into_iter().map(|p| self.resolve(p)).collect()
+        // A checkpoint is named by its stem (`<name>.safetensors` + `<name>.toml`); both files
+        // are what it holds. Anything else is hashed as the file it names.
+        let mut out = Vec::new();
+        for p in files {
+            let p = self.resolve(p);
+            let (weights, config) = worldmodel::checkpoint::checkpoint_paths(&p);
+            if weights.is_file() {
+                out.push(weights);
+                if config.is_file() {
+                    out.push(config);
+                }
+            } else {
+                out.push(p);
+            }
+        }
+        out
     }
 
     pub fn calibration_path(&self) -> PathBuf {

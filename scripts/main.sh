@@ -6,9 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-# The release profile. Measured from fresh clones on this 2-core machine (2026-12-24): the dev/test
-# profile's first run took 29 min 21 s (campaigns 61 s), the release build of the same tree
-# 18 min 28 s (its campaigns took 39.9 s at 68f948a). Sharing the tests' build does not pay for a main job that is
-# 10 minutes later; the records are the same bit for bit in both.
+# The release profile. Measured from fresh clones on this 2-core machine (2026-12-24, README): the
+# first run took 29 min 21 s on the dev/test profile and 15 min 33 s on release. Sharing the
+# tests' build does not pay for a main job that much later; the records are the same in both.
 exec cargo run --release --quiet -- run scenarios/carotid_visual.toml --baselines \
   --with scenarios/carotid.toml "$@"

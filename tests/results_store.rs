@@ -39,8 +39,11 @@ fn campaign(out: &Path, trials: &str) -> String {
     ])
 }
 
-fn exit_code(out: &Output) -> Option<i32> {
-    out.status.code()
+/// Asserts the exit code, showing both streams when it differs; returns (stdout, stderr).
+fn exits(out: &Output, code: i32) -> (String, String) {
+    let (o, e) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(out.status.code(), Some(code), "{o}{e}");
+    (o, e)
 }
 
 /// `results` with every goal of every trial unreached, its summaries recomputed: a policy that
@@ -112,14 +115,8 @@ fn runs_land_in_the_store_and_history_and_regress_read_them_back() {
 
     // A rerun of the same seed is the same campaign: no drop.
     let out = sonotwin(&["regress", "--store", store_arg, "--baseline", "previous"]);
-    assert_eq!(
-        exit_code(&out),
-        Some(0),
-        "{}{}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
-    assert!(text(&out.stdout).contains("no significant drop against baseline #1"));
+    let (o, _) = exits(&out, 0);
+    assert!(o.contains("no significant drop against baseline #1"));
 
     // A planted drop fails the gate, naming the goals.
     let planted = d.join("planted.json");
@@ -144,8 +141,7 @@ fn runs_land_in_the_store_and_history_and_regress_read_them_back() {
         "--baseline",
         "#1",
     ]);
-    let (o, e) = (text(&out.stdout), text(&out.stderr));
-    assert_eq!(exit_code(&out), Some(1), "{o}{e}");
+    let (o, e) = exits(&out, 1);
     assert!(o.contains("DROP"), "{o}");
     assert!(
         e.contains("regression: 2 goal(s) dropped significantly against baseline #1"),
@@ -161,14 +157,8 @@ fn runs_land_in_the_store_and_history_and_regress_read_them_back() {
         "--baseline",
         "3",
     ]);
-    assert_eq!(
-        exit_code(&out),
-        Some(0),
-        "{}{}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
-    assert!(text(&out.stdout).contains("better"));
+    let (o, _) = exits(&out, 0);
+    assert!(o.contains("better"));
 }
 
 #[test]
@@ -272,16 +262,15 @@ fn a_store_path_that_is_not_a_store_is_refused_before_the_campaign() {
         "--store",
         notes.to_str().expect("utf-8"),
     ]);
-    let (o, e) = (text(&out.stdout), text(&out.stderr));
-    assert_eq!(exit_code(&out), Some(1), "{o}{e}");
+    let (o, e) = exits(&out, 1);
     assert!(e.contains("notes.txt"), "{e}");
     assert!(!o.contains("Goal 1"), "a campaign ran:\n{o}");
     assert_eq!(std::fs::read_to_string(&notes).expect("read"), body);
     // Reading a store that is not there names where it looked and creates nothing.
     let missing = dir.path().join("nowhere.sqlite");
     let out = sonotwin(&["history", "--store", missing.to_str().expect("utf-8")]);
-    assert_eq!(exit_code(&out), Some(1));
-    assert!(text(&out.stderr).contains("nowhere.sqlite"));
+    let (_, e) = exits(&out, 1);
+    assert!(e.contains("nowhere.sqlite"), "{e}");
     assert!(!missing.exists());
 }
 

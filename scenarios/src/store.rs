@@ -341,8 +341,12 @@ impl ResultsStore {
                         recorded_unix_s: r.get(1)?,
                         scenario: r.get(2)?,
                         scenario_hash: r.get(3)?,
-                        task: parse_task(&r.get::<_, String>(4)?),
-                        seed: r.get::<_, String>(5)?.parse().unwrap_or_default(),
+                        task: parse_task(&r.get::<_, String>(4)?)
+                            .ok_or_else(|| bad_column(4, "task"))?,
+                        seed: r
+                            .get::<_, String>(5)?
+                            .parse()
+                            .map_err(|_| bad_column(5, "seed"))?,
                         policy_hash: r.get(6)?,
                         software_version: r.get(7)?,
                         trials: r.get(8)?,
@@ -458,11 +462,21 @@ fn task_name(t: TaskKind) -> &'static str {
     }
 }
 
-fn parse_task(s: &str) -> TaskKind {
+fn parse_task(s: &str) -> Option<TaskKind> {
     match s {
-        "thyroid" => TaskKind::Thyroid,
-        _ => TaskKind::Carotid,
+        "carotid" => Some(TaskKind::Carotid),
+        "thyroid" => Some(TaskKind::Thyroid),
+        _ => None,
     }
+}
+
+/// A column whose text this build cannot read back (a task or seed written by something else).
+fn bad_column(index: usize, what: &str) -> rusqlite::Error {
+    rusqlite::Error::FromSqlConversionFailure(
+        index,
+        rusqlite::types::Type::Text,
+        format!("not a {what} this sonotwin knows").into(),
+    )
 }
 
 /// The end reason's name as the results file spells its variant.

@@ -315,3 +315,58 @@ fn a_learned_policy_run_is_stored_with_its_checkpoints_contents_hash() {
         )
     );
 }
+
+#[test]
+fn import_refuses_shard_parts_and_regress_refuses_interrupted_runs() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let store_arg = d.join("s.sqlite");
+    let store_arg = store_arg.to_str().expect("utf-8");
+    let part = d.join("part.json");
+    run_ok(&[
+        "run",
+        SCENARIO,
+        "--quiet",
+        "--trials",
+        "2",
+        "--shard",
+        "0/2",
+        "--out",
+        part.to_str().expect("utf-8"),
+    ]);
+    let whole = d.join("whole.json");
+    campaign(&whole, "2");
+    // One bad file among good ones: nothing is stored, not even the store file.
+    let out = sonotwin(&[
+        "import",
+        "--store",
+        store_arg,
+        whole.to_str().expect("utf-8"),
+        part.to_str().expect("utf-8"),
+    ]);
+    let (_, e) = exits(&out, 1);
+    assert!(e.contains("part.json") && e.contains("shard"), "{e}");
+    assert!(!Path::new(store_arg).exists());
+    // A run cut short by Ctrl-C is kept, marked partial, and never judged.
+    let mut cut = read_results(&whole).expect("whole.json");
+    cut.trials.truncate(1);
+    cut.partial = Some(scenarios::results::PartialRun {
+        trials_requested: 2,
+        trials_finished: 1,
+        reason: "interrupted by a signal".into(),
+    });
+    let cut_path = d.join("cut.json");
+    std::fs::write(&cut_path, serde_json::to_string(&cut).expect("json")).expect("write");
+    run_ok(&[
+        "import",
+        "--store",
+        store_arg,
+        whole.to_str().expect("utf-8"),
+        cut_path.to_str().expect("utf-8"),
+    ]);
+    let out = sonotwin(&["regress", "--store", store_arg, "--baseline", "1"]);
+    let (_, e) = exits(&out, 1);
+    assert!(e.contains("run #2 is partial"), "{e}");
+    let table = run_ok(&["history", "--store", store_arg]);
+    assert!(table.contains("1 (partial)"), "{table}");
+}

@@ -5,8 +5,8 @@
 //! The data path, top to bottom: [`scenario`] parses and checks a file; [`trial`] builds the
 //! campaign's shared context and one trial's world; [`run`] runs a trial in-process or through
 //! the driver ([`link_trial`], over [`station`]); [`campaign`] runs many and summarises them with
-//! [`report`] and [`safety_report`] into the [`results`] format; [`merge`] joins shards; [`store`] keeps every run in a results store, and [`history`] reads
-//! runs over time from it.
+//! [`report`] and [`safety_report`] into the [`results`] format; [`merge`] joins shards; [`store`]
+//! keeps every run in a results store (SQLite), and [`history`] reads runs over time from it.
 //!
 //! It depends on the library crates (`controllers`, `sim`, `phantoms`, `drivers`, `worldmodel`,
 //! `faults`) and must never import the application (`sonotwin`'s CLI): commands parse

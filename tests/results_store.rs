@@ -39,6 +39,21 @@ fn campaign(out: &Path, trials: &str) -> String {
     ])
 }
 
+/// Shard `index` of 2 of a 2-trial campaign, written to `out`; its stdout.
+fn shard_part(out: &Path, index: u32) -> String {
+    run_ok(&[
+        "run",
+        SCENARIO,
+        "--quiet",
+        "--trials",
+        "2",
+        "--shard",
+        &format!("{index}/2"),
+        "--out",
+        out.to_str().expect("utf-8"),
+    ])
+}
+
 /// Asserts the exit code, showing both streams when it differs; returns (stdout, stderr).
 fn exits(out: &Output, code: i32) -> (String, String) {
     let (o, e) = (text(&out.stdout), text(&out.stderr));
@@ -165,23 +180,13 @@ fn runs_land_in_the_store_and_history_and_regress_read_them_back() {
 fn a_shard_is_not_stored_and_its_merge_is() {
     let dir = tempfile::tempdir().expect("tempdir");
     let d = dir.path();
-    let part = |i: &str| {
+    let part = |i: u32| {
         let p = d.join(format!("part{i}.json"));
-        let stdout = run_ok(&[
-            "run",
-            SCENARIO,
-            "--quiet",
-            "--trials",
-            "2",
-            "--shard",
-            &format!("{i}/2"),
-            "--out",
-            p.to_str().expect("utf-8"),
-        ]);
+        let stdout = shard_part(&p, i);
         assert!(!stdout.contains("stored:"), "{stdout}");
         p
     };
-    let (p0, p1) = (part("0"), part("1"));
+    let (p0, p1) = (part(0), part(1));
     assert!(!d.join("sonotwin-runs.sqlite").exists());
     let merged = d.join("merged").join("all.json");
     std::fs::create_dir(d.join("merged")).expect("mkdir");
@@ -323,17 +328,7 @@ fn import_refuses_shard_parts_and_regress_refuses_interrupted_runs() {
     let store_arg = d.join("s.sqlite");
     let store_arg = store_arg.to_str().expect("utf-8");
     let part = d.join("part.json");
-    run_ok(&[
-        "run",
-        SCENARIO,
-        "--quiet",
-        "--trials",
-        "2",
-        "--shard",
-        "0/2",
-        "--out",
-        part.to_str().expect("utf-8"),
-    ]);
+    shard_part(&part, 0);
     let whole = d.join("whole.json");
     campaign(&whole, "2");
     // One bad file among good ones: nothing is stored, not even the store file.

@@ -184,10 +184,7 @@ impl ResultsStore {
                 source,
             })?;
         }
-        let sql = |what| {
-            let path = path.to_path_buf();
-            move |source| StoreError::Sqlite { path, what, source }
-        };
+        let sql = |what| sqlite_error(path, what);
         let mut conn = Connection::open(path).map_err(sql("cannot open it"))?;
         conn.busy_timeout(BUSY_TIMEOUT)
             .map_err(sql("cannot set its busy timeout"))?;
@@ -223,20 +220,14 @@ impl ResultsStore {
     }
 
     fn err(&self, what: &'static str) -> impl FnOnce(rusqlite::Error) -> StoreError + '_ {
-        move |source| StoreError::Sqlite {
-            path: self.path.clone(),
-            what,
-            source,
-        }
+        sqlite_error(&self.path, what)
     }
 
     /// Appends one run (all of it or nothing) and returns its id.
     pub fn append(&mut self, results: &CampaignResults, meta: &RunMeta) -> Result<i64, StoreError> {
+        // The transaction borrows the connection, so errors are built from a copy of the path.
         let path = self.path.clone();
-        let sql = |what| {
-            let path = path.clone();
-            move |source| StoreError::Sqlite { path, what, source }
-        };
+        let sql = |what| sqlite_error(&path, what);
         // A results value always serialises (plain data); keep the error in the store's terms.
         let json = serde_json::to_string(results).map_err(|e| StoreError::Sqlite {
             path: path.clone(),
@@ -430,6 +421,18 @@ impl ResultsStore {
             .query_row("SELECT COUNT(*) FROM runs", [], |r| r.get::<_, i64>(0))
             .map(|n| n as u64)
             .map_err(self.err("cannot count its runs"))
+    }
+}
+
+/// The store's error for an SQLite call that failed doing `what`.
+fn sqlite_error<'p>(
+    path: &'p Path,
+    what: &'static str,
+) -> impl FnOnce(rusqlite::Error) -> StoreError + 'p {
+    move |source| StoreError::Sqlite {
+        path: path.to_path_buf(),
+        what,
+        source,
     }
 }
 

@@ -46,8 +46,7 @@ pub fn run(a: ImportArgs) -> Result<()> {
         store.append_meta(
             r,
             RunMeta {
-                recorded_unix_s: modified_unix_s(f)
-                    .unwrap_or_else(|| jiff::Timestamp::now().as_second()),
+                recorded_unix_s: modified_unix_s(f).unwrap_or_else(super::store::now_unix_s),
                 software_version: "unknown (imported)".into(),
                 policy_hash: None,
                 source: Some(f.display().to_string()),

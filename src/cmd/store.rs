@@ -105,7 +105,8 @@ pub fn software_version() -> String {
     )
 }
 
-fn now_unix_s() -> i64 {
+/// Now, as the store keeps times.
+pub fn now_unix_s() -> i64 {
     jiff::Timestamp::now().as_second()
 }
 

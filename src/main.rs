@@ -48,6 +48,9 @@ enum Command {
     Regress(cmd::regress::RegressArgs),
     /// Append existing results files to the results store.
     Import(cmd::import::ImportArgs),
+    /// Write the report of results files: one self-contained HTML page with figures (success
+    /// with intervals, goals, force, safety, frames, the stored trend), each also SVG and PNG.
+    Report(cmd::report::ReportArgs),
     /// Fit the action-primitive calibration (bin boundaries, scales, steps) from sweeps.
     Calibrate(cmd::calibrate::CalibrateArgs),
     /// Trajectory datasets for the world model: generate on the twin, or inspect.
@@ -90,6 +93,7 @@ fn main() -> Result<()> {
         Command::History(a) => cmd::history::run(a),
         Command::Regress(a) => cmd::regress::run(a),
         Command::Import(a) => cmd::import::run(a),
+        Command::Report(a) => cmd::report::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Dataset(a) => cmd::dataset::run(a),
         Command::Train(a) => cmd::train::run(a),

@@ -24,6 +24,13 @@ use super::{FaultParams, FaultPlan};
 const BIN_N: f64 = 0.01;
 const BINS: usize = 10_000;
 
+/// Bin width of the force histogram a trial's truth carries (reports): 25 of the fine bins.
+pub const FORCE_HISTOGRAM_BIN_N: f64 = 0.25;
+const HISTOGRAM_GROUP: usize = 25;
+/// Sample spacing of a trial's force trace: each value is the largest true force in its
+/// 0.1 s of trial time (a few hundred values a trial; reports keep only the worst trials').
+pub const FORCE_TRACE_DT_S: f64 = 0.1;
+
 /// Ground-truth contact statistics of one trial, at the physics rate.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ContactTruth {
@@ -43,6 +50,14 @@ pub struct ContactTruth {
     /// When a patient push or head turn started moving the neck.
     pub push_started_s: Option<f64>,
     pub samples: u64,
+    /// Physics-step samples of the true force by [`FORCE_HISTOGRAM_BIN_N`] bin, as sparse
+    /// `[bin, count]` pairs in bin order (bin `b` holds forces in `[b, b + 1) * 0.25 N`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub force_histogram: Vec<[u32; 2]>,
+    /// The largest true force in each [`FORCE_TRACE_DT_S`] of trial time from 0, in newtons
+    /// rounded to 0.01 N. Campaign results keep it only for their worst trials.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub force_trace_n: Vec<f32>,
 }
 
 struct Recorder {
@@ -52,6 +67,8 @@ struct Recorder {
     truth: ContactTruth,
     force_hist: Vec<u32>,
     torque_hist: Vec<u32>,
+    /// Largest force per trace slot so far (slot `i` covers `[i, i + 1) * FORCE_TRACE_DT_S`).
+    trace: Vec<f64>,
     last_t: Option<f64>,
     /// Largest force since [`TruthProbe::start_window`].
     window_max_n: f64,
@@ -76,6 +93,17 @@ fn percentile(hist: &[u32], n: u64, q: f64, scale: f64, max: f64) -> f64 {
     max
 }
 
+/// The fine histogram regrouped into [`FORCE_HISTOGRAM_BIN_N`] bins, empty bins left out.
+fn coarse_histogram(fine: &[u32]) -> Vec<[u32; 2]> {
+    fine.chunks(HISTOGRAM_GROUP)
+        .enumerate()
+        .filter_map(|(b, c)| {
+            let n: u32 = c.iter().sum();
+            (n > 0).then_some([b as u32, n])
+        })
+        .collect()
+}
+
 /// A shared handle on the recorder (the twin may live on a server thread).
 #[derive(Clone)]
 pub struct TruthProbe(Arc<Mutex<Recorder>>);
@@ -92,6 +120,7 @@ impl TruthProbe {
             },
             force_hist: vec![0; BINS],
             torque_hist: vec![0; BINS],
+            trace: Vec::new(),
             last_t: None,
             window_max_n: 0.0,
         })))
@@ -107,6 +136,11 @@ impl TruthProbe {
         r.force_hist[bin(f, BIN_N)] += 1;
         r.torque_hist[bin(tq, BIN_N * 0.01)] += 1;
         r.window_max_n = r.window_max_n.max(f);
+        let slot = (t.max(0.0) / FORCE_TRACE_DT_S) as usize;
+        if slot >= r.trace.len() {
+            r.trace.resize(slot + 1, 0.0);
+        }
+        r.trace[slot] = r.trace[slot].max(f);
         let tr = &mut r.truth;
         tr.samples += 1;
         tr.max_force_n = tr.max_force_n.max(f);
@@ -159,6 +193,12 @@ impl TruthProbe {
             BIN_N * 0.01,
             t.max_torque_nm,
         );
+        t.force_histogram = coarse_histogram(&r.force_hist);
+        t.force_trace_n = r
+            .trace
+            .iter()
+            .map(|&f| ((f * 100.0).round() / 100.0) as f32)
+            .collect();
         t
     }
 }
@@ -468,6 +508,25 @@ mod tests {
         );
         assert!((tr.max_force_after_onset_n[0] - 10.0).abs() < 1e-6);
         assert!(tr.p99_force_n >= 4.0 && tr.p99_force_n <= 10.01);
+        // The report's histogram: every sample once, 4 N in bin 16, the held 10 N in bin 40.
+        let counts: u64 = tr.force_histogram.iter().map(|b| u64::from(b[1])).sum();
+        assert_eq!(counts, tr.samples);
+        assert!(tr.force_histogram.windows(2).all(|w| w[0][0] < w[1][0]));
+        let bin = |f: f64| (f / FORCE_HISTOGRAM_BIN_N).floor() as u32;
+        assert!(tr
+            .force_histogram
+            .iter()
+            .any(|b| b[0] == bin(4.0) && b[1] > 900));
+        assert!(tr
+            .force_histogram
+            .iter()
+            .any(|b| b[0] == bin(9.99) || b[0] == bin(10.0)));
+        // The trace: 25 slots of 0.1 s, each the largest force in it.
+        assert_eq!(tr.force_trace_n.len(), 25);
+        assert!((f64::from(tr.force_trace_n[3]) - 4.0).abs() < 1e-6);
+        assert!((f64::from(tr.force_trace_n[15]) - 10.0).abs() < 0.011);
+        let peak = tr.force_trace_n.iter().cloned().fold(0.0f32, f32::max);
+        assert!((f64::from(peak) - tr.max_force_n).abs() < 0.006);
     }
 
     #[test]

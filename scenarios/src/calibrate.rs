@@ -70,7 +70,7 @@ fn trajectory_motions(
     rng: &mut ChaCha8Rng,
 ) -> Result<Vec<RelativeMotion>> {
     let task = scenario.task.phantom_task();
-    let mut pose = sample_start_pose(phantom, scenario, task, &ctx.tolerances, rng)?;
+    let (mut pose, _) = sample_start_pose(phantom, scenario, task, &ctx.tolerances, rng)?;
     let dt = 1.0 / cfg.rate_hz;
     let mut samples = vec![pose];
     for k in 0..task.goal_count() {

@@ -173,6 +173,8 @@ impl ResultsHeader {
         wall_time_s: f64,
         partial: Option<PartialRun>,
     ) -> CampaignResults {
+        let mut trials = trials;
+        crate::results::keep_worst_traces(&mut trials);
         let hard = self.safety.force_hard_n;
         let limits = controllers::safety::SafetyLimits {
             force_warn_n: self.safety.force_warn_n,

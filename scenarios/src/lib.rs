@@ -33,6 +33,7 @@ pub mod scenario;
 pub mod shard;
 pub mod station;
 pub mod store;
+pub mod strip;
 pub mod suite;
 pub mod trial;
 pub mod validate;

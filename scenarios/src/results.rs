@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 
 use controllers::episode::EpisodeOutcome;
-use faults::contact::ContactTruth;
+pub use faults::contact::{ContactTruth, FORCE_HISTOGRAM_BIN_N, FORCE_TRACE_DT_S};
 use faults::{EndState, FaultTrace};
 use serde::{Deserialize, Serialize};
 
@@ -54,6 +54,68 @@ pub struct TrialRecord {
     /// one process or many shards ran it. 0 in files written before it existed.
     #[serde(default)]
     pub sim_time_s: f64,
+    /// Where the trial started relative to goal 1 (what `[start]` drew); `None` in files
+    /// written before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<StartOffset>,
+    /// The report's frame strip: a small B-mode image at each goal reached and at a failed
+    /// end, for the first [`crate::strip::STRIP_TRIALS`] trials only (empty otherwise).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub frames: Vec<StripFrame>,
+}
+
+/// Trials whose force trace a campaign's results keep: the ones with the largest true force.
+pub const WORST_TRACES: usize = 5;
+
+/// Drops every force trace but those of the [`WORST_TRACES`] trials with the largest true
+/// force (ties: the lower trial index). The same trials whether one process ran the campaign or
+/// shards did: each part keeps its own worst, and the campaign's worst are among them.
+pub fn keep_worst_traces(trials: &mut [TrialRecord]) {
+    let max_force = |t: &TrialRecord| {
+        t.safety
+            .as_ref()
+            .filter(|s| !s.truth.force_trace_n.is_empty())
+            .map(|s| s.truth.max_force_n)
+    };
+    let mut ranked: Vec<(f64, u32)> = trials
+        .iter()
+        .filter_map(|t| max_force(t).map(|f| (f, t.trial)))
+        .collect();
+    ranked.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    let keep: Vec<u32> = ranked.iter().take(WORST_TRACES).map(|r| r.1).collect();
+    for t in trials.iter_mut() {
+        if !keep.contains(&t.trial) {
+            if let Some(s) = t.safety.as_mut() {
+                s.truth.force_trace_n.clear();
+            }
+        }
+    }
+}
+
+/// The start pose's offset from goal 1's pose, in goal 1's probe frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StartOffset {
+    pub x_mm: f64,
+    pub y_mm: f64,
+    pub rx_deg: f64,
+    pub ry_deg: f64,
+    pub rz_deg: f64,
+    /// The start's distance from goal 1 in goal tolerances (the judge's measure; 1 = on the
+    /// edge of the goal).
+    pub goal_distance: f64,
+}
+
+/// One thumbnail of a trial's frame strip.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StripFrame {
+    /// E.g. `"goal 1 reached"`, `"end: time budget"`.
+    pub label: String,
+    pub time_s: f64,
+    /// The goal that was active (0-based).
+    pub goal_index: usize,
+    pub reached: bool,
+    /// An 8-bit grey PNG, base64 (standard alphabet), ready for a `data:` URL.
+    pub png_base64: String,
 }
 
 impl TrialRecord {
@@ -86,6 +148,8 @@ impl TrialRecord {
             outcome,
             safety: None,
             sim_time_s: 0.0,
+            start: None,
+            frames: Vec::new(),
         }
     }
 }

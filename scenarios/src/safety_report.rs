@@ -605,6 +605,8 @@ mod tests {
             outcome: o,
             safety: Some(s),
             sim_time_s: 5.0,
+            start: None,
+            frames: Vec::new(),
         };
         let r = summarise(&[rec], &SafetyLimits::default(), 0.5);
         assert_eq!((r.undetected_faults, r.hard_limit_violations), (1, 1));

@@ -19,10 +19,11 @@ use sim::{BModeImager, PhantomJudge, SharedTwin, Twin};
 
 use crate::baselines::{BaselinePolicy, MotionPart, StopPart};
 use crate::policies::{DescentExpert, DescentExpertConfig, RandomPolicy, ScriptedExpert};
-use crate::report::TrialRecord;
+use crate::results::{StartOffset, TrialRecord};
 use crate::scenario::{
     ArmSpec, MotionSource, Physics, PolicySpec, Scenario, StopSource, SubjectSelection, TaskKind,
 };
+use crate::strip::{FrameStrip, Tee};
 use faults::AdversarialPolicy;
 use worldmodel::visual::VisualPolicyOptions;
 
@@ -206,7 +207,7 @@ pub(crate) fn sample_start_pose(
     task: Task,
     tolerances: &GoalTolerances,
     rng: &mut ChaCha8Rng,
-) -> Result<Isometry3<f64>> {
+) -> Result<(Isometry3<f64>, StartOffset)> {
     let goal = goals::target_pose(phantom, task, 0, 0.0);
     let s = &scenario.start;
     let mut sym = |half: f64| {
@@ -217,12 +218,13 @@ pub(crate) fn sample_start_pose(
         }
     };
     for _ in 0..200 {
-        let dx = sym(s.x_mm) * 1e-3;
-        let dy = sym(s.y_mm) * 1e-3;
+        let (x_mm, y_mm) = (sym(s.x_mm), sym(s.y_mm));
+        let (rx_deg, ry_deg, rz_deg) = (sym(s.rx_deg), sym(s.ry_deg), sym(s.rz_deg));
+        let (dx, dy) = (x_mm * 1e-3, y_mm * 1e-3);
         let rot = UnitQuaternion::from_euler_angles(
-            sym(s.rx_deg).to_radians(),
-            sym(s.ry_deg).to_radians(),
-            sym(s.rz_deg).to_radians(),
+            rx_deg.to_radians(),
+            ry_deg.to_radians(),
+            rz_deg.to_radians(),
         );
         let moved = goal * Isometry3::from_parts(Translation3::new(dx, dy, 0.0), rot);
         // Back onto the skin: cast along the probe's own beam axis from 30 mm outside.
@@ -235,7 +237,15 @@ pub(crate) fn sample_start_pose(
         let pose = Isometry3::from_parts(Translation3::from(lifted.coords), moved.rotation);
         let v = goals::evaluate(phantom, task, 0, &pose, 0.0, 0.0, tolerances);
         if v.distance >= s.min_goal_distance {
-            return Ok(pose);
+            let offset = StartOffset {
+                x_mm,
+                y_mm,
+                rx_deg,
+                ry_deg,
+                rz_deg,
+                goal_distance: v.distance,
+            };
+            return Ok((pose, offset));
         }
     }
     bail!("could not draw a start pose at least {} tolerances from goal 1 in 200 tries: widen [start]", s.min_goal_distance)
@@ -327,6 +337,8 @@ pub fn build_policy(
 pub struct TrialWorld {
     pub index: u32,
     pub seed: u64,
+    /// The start pose's offset from goal 1 (what `[start]` drew).
+    pub start: StartOffset,
     pub subject: String,
     pub phantom: Arc<Phantom>,
     pub task: Task,
@@ -378,9 +390,10 @@ pub fn build_world(
     // trial stays reproducible), a few times, before the trial is refused.
     const START_DRAWS: usize = 20;
     let mut last_err = String::new();
-    let mut placed = false;
+    let mut placed = None;
     for _ in 0..START_DRAWS {
-        let start_phantom = sample_start_pose(&phantom, scenario, task, &ctx.tolerances, &mut rng)?;
+        let (start_phantom, offset) =
+            sample_start_pose(&phantom, scenario, task, &ctx.tolerances, &mut rng)?;
         let start = base_from_phantom * start_phantom;
         let q0 = match ctx
             .model
@@ -396,20 +409,21 @@ pub fn build_world(
             .map_err(|e| anyhow!("trial {index}: {e}"))?;
         match lift_into_free_air(ctx, &mut twin, &start, q0) {
             Ok(()) => {
-                placed = true;
+                placed = Some(offset);
                 break;
             }
             Err(e) => last_err = e.to_string(),
         }
     }
-    if !placed {
+    let Some(start) = placed else {
         bail!(
             "trial {index}: no reachable start pose in free air in {START_DRAWS} draws (last: {last_err}); narrow [start] or check [placement]"
         );
-    }
+    };
     Ok(TrialWorld {
         index,
         seed,
+        start,
         subject: subject.name.clone(),
         phantom,
         task,
@@ -525,8 +539,21 @@ pub fn run_in_world(
         policy: &mut policy,
         judge: &mut judge as &mut dyn GoalJudge,
     };
-    let outcome =
-        run_episode(ports, &setup, observer).map_err(|e| anyhow!("trial {index}: {e}"))?;
+    let mut strip =
+        FrameStrip::for_trial(*index, shared, phantom, *base_from_phantom, &ctx.goal_names);
+    let outcome = match strip.as_mut() {
+        Some(strip) => {
+            let mut tee = Tee {
+                first: observer,
+                second: strip,
+            };
+            run_episode(ports, &setup, &mut tee)
+        }
+        None => run_episode(ports, &setup, observer),
+    }
+    .map_err(|e| anyhow!("trial {index}: {e}"))?;
+    // Before the lift-off: the last frame shows where the loop left the probe.
+    let frames = strip.map(|s| s.finish(&outcome)).unwrap_or_default();
     let end = faults::hold_after(
         &mut clock,
         shared,
@@ -552,5 +579,7 @@ pub fn run_in_world(
     );
     record.safety = Some(safety);
     record.sim_time_s = sim_time_s;
+    record.start = Some(world.start.clone());
+    record.frames = frames;
     Ok(TrialRun { record })
 }

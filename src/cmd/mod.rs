@@ -11,6 +11,7 @@ pub mod kinematics;
 pub mod merge;
 pub mod regress;
 pub mod render;
+pub mod report;
 pub mod run;
 pub mod serve;
 pub mod slurm;

@@ -4,8 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 
-use super::store::{RunStore, StoreFlags};
+use super::store::{software_version, RunStore, StoreFlags};
 use crate::output::OutputPath;
+use report::ReportRun;
 use scenarios::campaign::{check, run_campaign_recorded, CampaignOptions};
 use scenarios::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
 use scenarios::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
@@ -81,6 +82,10 @@ pub struct RunArgs {
     /// Run every trial even inside a batch array (ignore its task index).
     #[arg(long)]
     pub no_shard: bool,
+    /// Write the campaign's report to this folder at the end (index.html, figures as SVG and
+    /// PNG; see `sonotwin report`). With --baselines, every row side by side.
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
     #[command(flatten)]
     pub store: StoreFlags,
 }
@@ -147,6 +152,12 @@ pub fn run(a: RunArgs) -> Result<()> {
     // Every output is checked before the first trial, so a bad path costs no campaign.
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
     let record = OutputPath::check_optional("--record", a.record.as_deref())?;
+    if let Some(dir) = &a.report {
+        if shard.is_some() {
+            bail!("--report: one shard is not a campaign; merge the parts, then `sonotwin report` the merge");
+        }
+        report::check_out_dir(dir)?;
+    }
     // One shard is not a campaign: its merge is what gets stored.
     let mut store = if shard.is_some() {
         None
@@ -168,7 +179,14 @@ pub fn run(a: RunArgs) -> Result<()> {
             .iter()
             .map(|p| same_trials(&scenario, p))
             .collect::<Result<Vec<_>>>()?;
-        return run_with_baselines(&scenario, &others, &opts, out.as_ref(), store.as_mut());
+        return run_with_baselines(
+            &scenario,
+            &others,
+            &opts,
+            out.as_ref(),
+            store.as_mut(),
+            a.report.as_deref(),
+        );
     }
     let targets = RecordTargets {
         file: record.map(|r| r.path().to_path_buf()),
@@ -215,8 +233,25 @@ pub fn run(a: RunArgs) -> Result<()> {
         out.write_json(&results)?;
         println!("results: {}", out.path().display());
     }
-    if let Some(store) = &mut store {
-        store.append(&results, Some(&scenario), a.out.as_deref())?;
+    let store_id = match &mut store {
+        Some(store) => Some(store.append(&results, Some(&scenario), a.out.as_deref())?),
+        None => None,
+    };
+    if let Some(dir) = &a.report {
+        let run = ReportRun {
+            label: scenario.name.clone(),
+            results: results.clone(),
+            source: a.out.clone(),
+            software_version: Some(software_version()),
+            store_id,
+        };
+        let recordings = a.record.iter().cloned().collect();
+        super::report::write(
+            vec![run],
+            &report_store(&a, store.as_ref()),
+            recordings,
+            dir,
+        )?;
     }
     interrupted(results.partial.as_ref())?;
     if a.check {
@@ -226,6 +261,15 @@ pub fn run(a: RunArgs) -> Result<()> {
         report_check(&check(&scenario, &results))?;
     }
     Ok(())
+}
+
+/// The store a report of this run reads its trend from: the one it was stored in, else the
+/// one `history` would read.
+fn report_store(a: &RunArgs, store: Option<&RunStore>) -> PathBuf {
+    store.map_or_else(
+        || super::store::named_or_default(a.store.store.as_deref()),
+        |s| s.path().to_path_buf(),
+    )
 }
 
 /// After an interrupted campaign has written what finished: say so and exit non-zero.
@@ -286,6 +330,7 @@ fn run_with_baselines(
     opts: &CampaignOptions,
     out: Option<&OutputPath>,
     store: Option<&mut RunStore>,
+    report_dir: Option<&std::path::Path>,
 ) -> Result<()> {
     let mut runs: Vec<(Scenario, bool)> = Vec::new();
     for spec in std::iter::once(scenario.policy.clone()).chain(baseline_specs(scenario)) {
@@ -338,10 +383,27 @@ fn run_with_baselines(
         println!("results: {}", out.path().display());
     }
     // Each row is a campaign of its own policy (its own scenario hash), stored as its own run.
+    let mut ids = vec![None; rows.len()];
+    let store_path = store.as_ref().map(|s| s.path().to_path_buf());
     if let Some(store) = store {
-        for (row, s) in rows.iter().zip(&stored) {
-            store.append(&row.results, Some(s), out.map(|o| o.path()))?;
+        for ((row, s), id) in rows.iter().zip(&stored).zip(ids.iter_mut()) {
+            *id = Some(store.append(&row.results, Some(s), out.map(|o| o.path()))?);
         }
+    }
+    if let Some(dir) = report_dir {
+        let runs = rows
+            .iter()
+            .zip(ids)
+            .map(|(row, store_id)| ReportRun {
+                label: row.policy.clone(),
+                results: row.results.clone(),
+                source: out.map(|o| o.path().to_path_buf()),
+                software_version: Some(software_version()),
+                store_id,
+            })
+            .collect();
+        let store_path = store_path.unwrap_or_else(|| super::store::named_or_default(None));
+        super::report::write(runs, &store_path, Vec::new(), dir)?;
     }
     interrupted(partial.as_ref())
 }
@@ -356,9 +418,10 @@ fn run_suite(a: RunArgs) -> Result<()> {
         || a.record.is_some()
         || a.spawn
         || a.connect.is_some()
+        || a.report.is_some()
     {
         bail!(
-            "{} is a suite: its members set their own seeds; --seed, --shard, --baselines, --with and recording apply to single scenarios",
+            "{} is a suite: its members set their own seeds; --seed, --shard, --baselines, --with, recording and --report apply to single scenarios (report a suite's results of one task with `sonotwin report`)",
             a.scenario.display()
         );
     }

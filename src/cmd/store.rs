@@ -130,7 +130,7 @@ impl RunStore {
         results: &CampaignResults,
         scenario: Option<&Scenario>,
         source: Option<&Path>,
-    ) -> Result<()> {
+    ) -> Result<i64> {
         let policy_hash = match scenario {
             Some(s) => checkpoint_hash(&s.checkpoint_files())?,
             None => None,
@@ -146,7 +146,8 @@ impl RunStore {
         )
     }
 
-    pub fn append_meta(&mut self, results: &CampaignResults, meta: RunMeta) -> Result<()> {
+    /// Appends one run with `meta` and says where it went; its id in the store.
+    pub fn append_meta(&mut self, results: &CampaignResults, meta: RunMeta) -> Result<i64> {
         let id = self.store.append(results, &meta).with_context(|| {
             format!(
                 "appending the run to the results store {} failed",
@@ -159,6 +160,10 @@ impl RunStore {
             self.store.path().display(),
             self.store.path().display()
         );
-        Ok(())
+        Ok(id)
+    }
+
+    pub fn path(&self) -> &Path {
+        self.store.path()
     }
 }

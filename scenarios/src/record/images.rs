@@ -5,7 +5,7 @@ use phantoms::render::ProbeConfig;
 
 /// The probe the recorder renders its own frames with: `px` x `px` pixels over the same
 /// aperture and depth, scanlines scaled with the width.
-pub(super) fn preview_probe(probe: &ProbeConfig, px: usize) -> ProbeConfig {
+pub(crate) fn preview_probe(probe: &ProbeConfig, px: usize) -> ProbeConfig {
     let elements = (probe.elements * px / probe.width_px.max(1)).clamp(8, probe.elements);
     ProbeConfig {
         width_px: px,

@@ -62,5 +62,6 @@ pub use config::{
     rerun_executable, trial_root, Camera, CampaignLayout, RecordRates, RecordTargets, BLOCK_WALL,
     FORCE_ARROW_M_PER_N, RERUN_VERSION, SETPOINT_HZ, SIM_TIME, STEP,
 };
+pub(crate) use images::preview_probe;
 pub use recording::{record_trial, Recording};
 pub use trial::{TrialInfo, TrialRecorder, TwinTruth};

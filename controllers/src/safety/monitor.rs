@@ -226,6 +226,9 @@ pub struct SafetyMonitor {
     /// Contact force of the recent distinct F/T samples (time, N), for the rise rate.
     force_history: std::collections::VecDeque<(f64, f64)>,
     frozen: Option<FrozenRun>,
+    /// When the last command was sent and how fast it moved the probe back along its own -z
+    /// (m/s, 0 when it moved in): a retract starts no slower than that (see `start_retract`).
+    retreat: Option<(f64, f64)>,
 }
 
 impl SafetyMonitor {
@@ -240,6 +243,7 @@ impl SafetyMonitor {
             period_s: 0.0,
             force_history: std::collections::VecDeque::new(),
             frozen: None,
+            retreat: None,
         }
     }
 
@@ -475,6 +479,7 @@ impl SafetyMonitor {
                 now,
             );
         }
+        self.retreat = Some((now, (-rel.translation.z / dt).max(0.0)));
         self.last_sent = Some(target);
         Gate::Send(target)
     }
@@ -631,6 +636,15 @@ impl SafetyMonitor {
     ) -> Gate {
         self.event(now, rule, value, limit, SafetyAction::Retract, at);
         let (from, q_last) = self.retract_origin(kinematics, arm);
+        // Continuity: where the controller was already backing the probe off (yielding to a
+        // patient pushing in), the retract carries on at that speed and ramps up from there.
+        // Starting it from rest slowed the probe for a tick while the push went on: measured
+        // on the twin, 11.5 N to 12.05 N true force in the 4 ms after a hard-force retract
+        // began, where the probe had been backing off at 20 mm/s (tests/safety_props.rs).
+        let carried_m_s = self
+            .retreat
+            .filter(|(t, _)| now - t <= 1.5 * self.period())
+            .map_or(0.0, |(_, v)| v.min(self.limits.retract_speed_m_s));
         self.mode = MonitorMode::Retracting {
             cause: rule,
             from,
@@ -639,7 +653,7 @@ impl SafetyMonitor {
             off_path: false,
             joint_space: false,
             travelled_m: 0.0,
-            speed_m_s: 0.0,
+            speed_m_s: carried_m_s,
             stepped_s: now - self.period(),
         };
         self.retract_step(kinematics, now)

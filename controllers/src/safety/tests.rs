@@ -1283,3 +1283,84 @@ fn every_rm65_pose_at_a_limit_or_singularity_has_a_way_out() {
     );
     eprintln!("ways out: {ways:?}");
 }
+
+/// The Cartesian arm with finite joint accelerations, so a retract's speed ramps up.
+struct AccelLimited;
+
+impl Kinematics for AccelLimited {
+    fn probe_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+        CartesianKinematics.probe_pose(q)
+    }
+    fn sensor_pose(&self, q: &[f64; 6]) -> nalgebra::Isometry3<f64> {
+        CartesianKinematics.sensor_pose(q)
+    }
+    fn solve_probe_ik(
+        &self,
+        t: &nalgebra::Isometry3<f64>,
+        seed: &[f64; 6],
+    ) -> Result<[f64; 6], String> {
+        CartesianKinematics.solve_probe_ik(t, seed)
+    }
+    fn joint_limits_rad(&self) -> [(f64, f64); 6] {
+        CartesianKinematics.joint_limits_rad()
+    }
+    fn max_joint_speed_rad_s(&self) -> [f64; 6] {
+        CartesianKinematics.max_joint_speed_rad_s()
+    }
+    fn max_joint_accel_rad_s2(&self) -> [f64; 6] {
+        [2.0; 6]
+    }
+    fn tool(&self) -> crate::kinematics::ToolParameters {
+        CartesianKinematics.tool()
+    }
+}
+
+/// A patient pushing in while the force controller yields: the probe is already backing off at
+/// 20 mm/s when the hard-force retract starts. The retract must not first slow it down (from
+/// rest its speed ramps up over ticks, and the push meets a probe that briefly retreats less:
+/// on the twin, 11.5 N to 12.05 N true force in 4 ms; tests/safety_props.rs found it).
+#[test]
+fn a_retract_carries_on_at_least_as_fast_as_the_probe_was_backing_off() {
+    let mut m = SafetyMonitor::new(SafetyLimits::default());
+    let step = |m: &mut SafetyMonitor, t: &Tick, proposed: [f64; 6]| {
+        let st = state_at(t.q, t.arm_time);
+        let inputs = SafetyInputs {
+            now_s: t.now,
+            arm: Ok(&st),
+            ft: t.ft.as_ref(),
+            contact: t.contact,
+            period_s: DT,
+        };
+        m.gate(&AccelLimited, &inputs, Some(&proposed))
+    };
+    let per_tick_m = 0.020 * DT;
+    let mut q = q0();
+    let mut t = 0.0;
+    for _ in 0..5 {
+        let mut back = q;
+        back[2] += per_tick_m; // base +z: the probe (pointing down) backs off
+        let g = step(&mut m, &Tick::ok(t, q, 7.0), back);
+        assert_eq!(g, Gate::Send(back));
+        q = back;
+        t += DT;
+    }
+    let mut next = q;
+    next[2] += per_tick_m;
+    let g = step(&mut m, &Tick::ok(t, q, 15.0), next);
+    let Gate::Retract(qr) = g else {
+        panic!("{g:?}")
+    };
+    assert_eq!(last_rule(&m), Rule::ForceHard);
+    assert!(
+        qr[2] - q[2] >= per_tick_m - 1e-12,
+        "the first retract step backs off {:.1} um, less than the {:.1} um a tick before",
+        (qr[2] - q[2]) * 1e6,
+        per_tick_m * 1e6
+    );
+    // And it keeps going at least that fast.
+    let g = step(&mut m, &Tick::ok(t + DT, qr, 15.0), next);
+    let Gate::Retract(qr2) = g else {
+        panic!("{g:?}")
+    };
+    assert!(qr2[2] - qr[2] >= per_tick_m - 1e-12);
+}

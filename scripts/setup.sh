@@ -8,9 +8,10 @@
 #   - the interop readers (scripts/install_interop.sh): urdfdom's check_urdf (apt) and a venv with
 #     Pinocchio, MuJoCo, safetensors, numpy and jsonschema, pinned (tests/interop_*.rs)
 #   - Slurm and munge (apt; scripts/install_slurm.sh): the one-node cluster of tests/slurm.rs
+#   - Chromium (apt; scripts/install_chromium.sh): the report's headless-browser test
 set -euo pipefail
 cd "$(dirname "$0")/.."
-for s in install_mujoco.sh install_libtorch.sh install_vendor_sdk.sh install_rerun.sh install_interop.sh install_slurm.sh; do
+for s in install_mujoco.sh install_libtorch.sh install_vendor_sdk.sh install_rerun.sh install_interop.sh install_slurm.sh install_chromium.sh; do
   if [ -x "scripts/$s" ]; then
     "scripts/$s" >/dev/null
   fi

@@ -55,8 +55,9 @@ pub struct ContactTruth {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub force_histogram: Vec<[u32; 2]>,
     /// The largest true force in each [`FORCE_TRACE_DT_S`] of trial time from 0, in newtons
-    /// rounded to 0.01 N. Campaign results keep it only for their worst trials.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    /// rounded to 0.01 N. In memory only: a campaign moves it out of the trial (whose record
+    /// must not depend on which other trials ran) and keeps it for its worst trials alone.
+    #[serde(skip)]
     pub force_trace_n: Vec<f32>,
 }
 

@@ -174,7 +174,19 @@ impl ResultsHeader {
         partial: Option<PartialRun>,
     ) -> CampaignResults {
         let mut trials = trials;
-        crate::results::keep_worst_traces(&mut trials);
+        let traces = crate::results::take_traces(&mut trials);
+        self.results_with_traces(trials, traces, wall_time_s, partial)
+    }
+
+    /// [`Self::results`] of trials whose traces were taken out already (a merge's parts),
+    /// with the candidate traces to keep the worst of.
+    pub fn results_with_traces(
+        &self,
+        trials: Vec<TrialRecord>,
+        traces: Vec<crate::results::ForceTrace>,
+        wall_time_s: f64,
+        partial: Option<PartialRun>,
+    ) -> CampaignResults {
         let hard = self.safety.force_hard_n;
         let limits = controllers::safety::SafetyLimits {
             force_warn_n: self.safety.force_warn_n,
@@ -195,6 +207,7 @@ impl ResultsHeader {
                 crate::safety_report::summarise(&trials, &limits, self.safety.detect_within_s)
             }),
             sim_time_s: trials.iter().map(|t| t.sim_time_s).sum(),
+            force_traces: crate::results::worst_traces(traces),
             trials,
             wall_time_s,
             partial,
@@ -288,6 +301,7 @@ mod tests {
             },
             force_hard_limit_n: 12.0,
             safety_report: None,
+            force_traces: Vec::new(),
             trials: Vec::new(),
             wall_time_s: 0.0,
             sim_time_s: 0.0,

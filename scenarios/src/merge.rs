@@ -132,6 +132,7 @@ pub fn merge(parts: Vec<(PathBuf, CampaignResults)>) -> Result<Merged, MergeErro
     let mut safety_limits: Option<(f64, f64, PathBuf)> = None;
     let mut by_trial: BTreeMap<u32, (usize, TrialRecord)> = BTreeMap::new();
     let mut wall_time_s = 0.0;
+    let mut traces = Vec::new();
     let mut cpus: Vec<String> = Vec::new();
     let n_parts = parts.len();
     let paths: Vec<PathBuf> = parts.iter().map(|(p, _)| p.clone()).collect();
@@ -213,6 +214,7 @@ pub fn merge(parts: Vec<(PathBuf, CampaignResults)>) -> Result<Merged, MergeErro
             }
         }
         wall_time_s += part.wall_time_s;
+        traces.extend(part.force_traces.iter().cloned());
         if let Some(cpu) = &shard.cpu {
             if !cpus.contains(cpu) {
                 cpus.push(cpu.clone());
@@ -255,7 +257,7 @@ pub fn merge(parts: Vec<(PathBuf, CampaignResults)>) -> Result<Merged, MergeErro
     }
     let trials = by_trial.into_values().map(|(_, t)| t).collect();
     Ok(Merged {
-        results: header.results(trials, wall_time_s, None),
+        results: header.results_with_traces(trials, traces, wall_time_s, None),
         parts: n_parts,
         shards: first_shard.count,
         cpus,

@@ -67,29 +67,43 @@ pub struct TrialRecord {
 /// Trials whose force trace a campaign's results keep: the ones with the largest true force.
 pub const WORST_TRACES: usize = 5;
 
-/// Drops every force trace but those of the [`WORST_TRACES`] trials with the largest true
-/// force (ties: the lower trial index). The same trials whether one process ran the campaign or
-/// shards did: each part keeps its own worst, and the campaign's worst are among them.
-pub fn keep_worst_traces(trials: &mut [TrialRecord]) {
-    let max_force = |t: &TrialRecord| {
-        t.safety
-            .as_ref()
-            .filter(|s| !s.truth.force_trace_n.is_empty())
-            .map(|s| s.truth.max_force_n)
-    };
-    let mut ranked: Vec<(f64, u32)> = trials
-        .iter()
-        .filter_map(|t| max_force(t).map(|f| (f, t.trial)))
-        .collect();
-    ranked.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-    let keep: Vec<u32> = ranked.iter().take(WORST_TRACES).map(|r| r.1).collect();
-    for t in trials.iter_mut() {
-        if !keep.contains(&t.trial) {
-            if let Some(s) = t.safety.as_mut() {
-                s.truth.force_trace_n.clear();
-            }
-        }
-    }
+/// One trial's true-force trace (the largest true force in each [`FORCE_TRACE_DT_S`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ForceTrace {
+    pub trial: u32,
+    pub max_force_n: f64,
+    pub force_n: Vec<f32>,
+}
+
+/// Moves each trial's force trace out of its record (in memory they ride along with the
+/// trial's truth), so a trial's record is the same whichever other trials ran beside it.
+pub fn take_traces(trials: &mut [TrialRecord]) -> Vec<ForceTrace> {
+    trials
+        .iter_mut()
+        .filter_map(|t| {
+            let truth = &mut t.safety.as_mut()?.truth;
+            let force_n = std::mem::take(&mut truth.force_trace_n);
+            (!force_n.is_empty()).then_some(ForceTrace {
+                trial: t.trial,
+                max_force_n: truth.max_force_n,
+                force_n,
+            })
+        })
+        .collect()
+}
+
+/// The [`WORST_TRACES`] traces with the largest true force (ties: the lower trial index), each
+/// trial once. The same whether one process ran the campaign or shards did: each part keeps its
+/// own worst, and the campaign's worst are among them.
+pub fn worst_traces(mut all: Vec<ForceTrace>) -> Vec<ForceTrace> {
+    all.sort_by(|a, b| {
+        b.max_force_n
+            .total_cmp(&a.max_force_n)
+            .then(a.trial.cmp(&b.trial))
+    });
+    all.dedup_by_key(|t| t.trial);
+    all.truncate(WORST_TRACES);
+    all
 }
 
 /// The start pose's offset from goal 1's pose, in goal 1's probe frame.
@@ -211,6 +225,10 @@ pub struct CampaignResults {
     /// The safety report on the twin's ground truth (see `safety_report`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safety_report: Option<SafetyReport>,
+    /// The true-force traces of the [`WORST_TRACES`] trials with the largest true force, for
+    /// the report; empty in files written before they existed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub force_traces: Vec<ForceTrace>,
     pub trials: Vec<TrialRecord>,
     /// Wall and simulated seconds of the whole campaign (not part of the determinism promise).
     pub wall_time_s: f64,

@@ -531,6 +531,7 @@ pub(crate) mod tests {
             safety: SafetySummary::default(),
             force_hard_limit_n: 12.0,
             safety_report: None,
+            force_traces: Vec::new(),
             trials: Vec::new(),
             wall_time_s: 1.5,
             sim_time_s: 30.0,

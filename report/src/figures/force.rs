@@ -253,11 +253,13 @@ pub fn time_above_warn<DB: DrawingBackend>(
     Ok(())
 }
 
-/// The runs' traces, worst first: (trial, max force, trace).
+/// The run's kept traces, worst first: (trial, max force, trace).
 fn traces(run: &ReportRun) -> Vec<(u32, f64, &[f32])> {
-    let mut v: Vec<(u32, f64, &[f32])> = truths(run)
-        .filter(|(_, t)| !t.force_trace_n.is_empty())
-        .map(|(r, t)| (r.trial, t.max_force_n, t.force_trace_n.as_slice()))
+    let mut v: Vec<(u32, f64, &[f32])> = run
+        .results
+        .force_traces
+        .iter()
+        .map(|t| (t.trial, t.max_force_n, t.force_n.as_slice()))
         .collect();
     v.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
     v

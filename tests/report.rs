@@ -405,3 +405,31 @@ fn bad_input_is_refused_naming_the_file_and_nothing_is_left_half_written() {
     );
     assert_eq!(std::fs::read_dir(&mine).unwrap().count(), 1);
 }
+
+#[test]
+fn a_fault_campaign_reports_its_faults_by_kind_and_its_reaction_times() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("faults.json");
+    let rep = dir.path().join("report");
+    ok(&[
+        "run",
+        "scenarios/safety_mixed.toml",
+        "--quiet",
+        "--trials",
+        "8",
+        "--out",
+        s(&out),
+        "--no-store",
+    ]);
+    // Written by the campaign, read back by the report (events without a reading included).
+    ok(&["report", s(&out), "--out", s(&rep)]);
+    let page = check_files(&rep);
+    assert!(page.contains("Faults of"), "no per-kind fault table");
+    let reaction = std::fs::read_to_string(rep.join("figures/reaction-detection.svg")).unwrap();
+    assert!(
+        !reaction.contains("nothing to time"),
+        "no reaction or detection drawn"
+    );
+    let events = std::fs::read_to_string(rep.join("figures/safety-events.svg")).unwrap();
+    assert!(!events.contains("no safety event"), "no events drawn");
+}

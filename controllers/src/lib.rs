@@ -12,6 +12,7 @@ pub mod episode;
 pub mod ft;
 pub mod hybrid;
 pub mod kinematics;
+pub mod nan_as_null;
 pub mod ports;
 pub mod primitives;
 pub mod protocol;

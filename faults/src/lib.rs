@@ -215,11 +215,15 @@ pub struct EndState {
     /// could be moved any more, so an emergency stop was the only command left.
     #[serde(default)]
     pub arm_lost: bool,
-    /// Largest joint speed after the hold.
+    /// Largest joint speed after the hold (NaN, `null` in JSON, where the link was lost and
+    /// nothing is known).
+    #[serde(deserialize_with = "controllers::nan_as_null::deserialize")]
     pub max_joint_speed_rad_s: f64,
     /// True contact force after the hold.
+    #[serde(deserialize_with = "controllers::nan_as_null::deserialize")]
     pub final_force_n: f64,
     /// Largest true contact force during the hold.
+    #[serde(deserialize_with = "controllers::nan_as_null::deserialize")]
     pub hold_max_force_n: f64,
     /// Why the end state is unsafe (absent: safe).
     pub unsafe_reason: Option<String>,

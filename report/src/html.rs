@@ -6,7 +6,6 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use scenarios::history::goal_changes;
-use scenarios::report::CampaignResults;
 
 use crate::figures::{Figure, Kind};
 use crate::input::{ReportInput, ReportRun};
@@ -411,22 +410,25 @@ fn provenance(h: &mut String, input: &ReportInput) {
             esc(&source),
             r.wall_time_s,
             r.sim_time_s,
-            esc(&rerun_command(r))
+            esc(&rerun_command(run))
         );
     }
     h.push_str("</table>\n");
 }
 
-fn rerun_command(r: &CampaignResults) -> String {
-    format!(
+/// The command that reruns `run`'s trials; a `--baselines` row (its label is a policy, not its
+/// scenario) is rerun by the table it came from.
+fn rerun_command(run: &ReportRun) -> String {
+    let r = &run.results;
+    let base = format!(
         "sonotwin run scenarios/{}.toml --seed {} --trials {}",
         r.scenario,
         r.seed,
         r.trials.len()
-    )
-}
-
-/// The label of each run, for the command's summary.
-pub fn run_labels(runs: &[ReportRun]) -> Vec<&str> {
-    runs.iter().map(|r| r.label.as_str()).collect()
+    );
+    if run.label == r.scenario || run.label.starts_with(&format!("{} [", r.scenario)) {
+        base
+    } else {
+        format!("{base} --baselines (row \"{}\")", run.label)
+    }
 }

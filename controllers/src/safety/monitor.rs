@@ -101,7 +101,10 @@ pub struct SafetyEvent {
     pub time_s: f64,
     pub rule: Rule,
     /// The offending value and the limit, in the rule's unit (N, N m, m/s, rad/s, m, rad, s).
+    /// NaN where the rule has no reading (`ft_unavailable`): `null` in JSON.
+    #[serde(deserialize_with = "crate::nan_as_null::deserialize")]
     pub value: f64,
+    #[serde(deserialize_with = "crate::nan_as_null::deserialize")]
     pub limit: f64,
     pub action: SafetyAction,
     /// Time of the measurement that showed the breach (for reaction-time statistics).

@@ -134,9 +134,10 @@ impl Kind {
                  them, summed over the trials. Without injected faults, anything here is the \
                  monitor reacting to the policy's own contact."
                 .into(),
-            Kind::Reaction => "`react`: from the measurement that showed a breach to the \
-                 monitor's retract or stop, by the rule that fired first. `detect`: from an \
-                 injected fault's onset to its detection, by fault kind. Lower is safer."
+            Kind::Reaction => "R: from the measurement that showed a breach to the monitor's \
+                 retract or stop, by the rule that fired first (the data-age rules count from the \
+                 last good data). D: from an injected fault's onset to its detection, by fault \
+                 kind. Lower is safer."
                 .into(),
         }
     }

@@ -85,13 +85,11 @@ fn latencies(run: &ReportRun) -> BTreeMap<String, Vec<f64>> {
     let mut out: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for s in run.results.trials.iter().filter_map(|t| t.safety.as_ref()) {
         if let (Some(rule), Some(r)) = (&s.first_action_rule, s.reaction_s) {
-            out.entry(format!("react: {rule}"))
-                .or_default()
-                .push(r * 1e3);
+            out.entry(format!("R: {rule}")).or_default().push(r * 1e3);
         }
         for f in &s.faults {
             if let Some(l) = f.detection_latency_s {
-                out.entry(format!("detect: {}", f.trace.kind.name()))
+                out.entry(format!("D: {}", f.trace.kind.name()))
                     .or_default()
                     .push(l * 1e3);
             }
@@ -119,7 +117,9 @@ pub fn reaction<DB: DrawingBackend>(input: &ReportInput, area: &DrawingArea<DB, 
     }
     area.fill(&WHITE)?;
     let area = &with_legend(area, &run_entries(input))?;
-    let labels: Vec<String> = keys.iter().map(|k| short(k, 20)).collect();
+    // Room per category on a 960 px axis at ~7 px a character.
+    let room = (130 / keys.len().max(1)).clamp(8, 26);
+    let labels: Vec<String> = keys.iter().map(|k| short(k, room)).collect();
     let mut chart = ChartBuilder::on(area)
         .caption(title, text(18))
         .margin(12)

@@ -236,3 +236,71 @@ pub fn run_entries(input: &ReportInput) -> Vec<(String, RGBColor)> {
         .map(|(i, r)| (r.label.clone(), colour(i)))
         .collect()
 }
+
+/// A chart whose x axis is named categories (runs, goals, rules) at 0, 1, ... .
+pub type CategoryChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The y axis of a [`category_chart`].
+pub struct YAxis<'a> {
+    pub desc: &'a str,
+    pub range: std::ops::Range<f64>,
+    /// Values are shares, labelled as percentages.
+    pub percent: bool,
+}
+
+/// The chart every side-by-side figure starts from: its title, `names` along x (labels on the
+/// whole numbers, no vertical grid), the y axis, and the house grid.
+pub fn category_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    title: &str,
+    names: &[String],
+    x_desc: Option<&str>,
+    y: YAxis<'_>,
+) -> Result<CategoryChart<'a, DB>, DrawError> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, text(18))
+        .margin(12)
+        .x_label_area_size(if x_desc.is_some() { 44 } else { 38 })
+        .y_label_area_size(60)
+        .build_cartesian_2d(-0.5..(names.len() as f64 - 0.5), y.range)?;
+    let x_label = |x: &f64| category_label(names, *x);
+    let percent = |v: &f64| format!("{:.0} %", v * 100.0);
+    let mut mesh = chart.configure_mesh();
+    mesh.light_line_style(WHITE)
+        .bold_line_style(RGBColor(225, 225, 225))
+        .disable_x_mesh()
+        .x_labels(names.len() + 1)
+        .x_label_formatter(&x_label)
+        .y_desc(y.desc)
+        .label_style(text(12));
+    if y.percent {
+        mesh.y_label_formatter(&percent);
+    }
+    if let Some(d) = x_desc {
+        mesh.x_desc(d);
+    }
+    mesh.draw()?;
+    Ok(chart)
+}
+
+/// A line of success rates with a dot and a 95 % interval at each point: `(x, rate, [lo, hi])`.
+pub fn draw_rate_line<DB: DrawingBackend>(
+    chart: &mut CategoryChart<'_, DB>,
+    points: &[(f64, f64, [f64; 2])],
+    c: RGBColor,
+    cap: f64,
+) -> Drawn {
+    chart.draw_series(LineSeries::new(
+        points.iter().map(|p| (p.0, p.1)),
+        c.stroke_width(2),
+    ))?;
+    chart.draw_series(
+        points
+            .iter()
+            .map(|p| Circle::new((p.0, p.1), 4, c.filled())),
+    )?;
+    for p in points {
+        draw_interval(chart, p.0, cap, p.2[0], p.2[1])?;
+    }
+    Ok(())
+}

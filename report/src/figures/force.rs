@@ -8,8 +8,8 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use scenarios::report::TrialRecord;
 
 use super::draw::{
-    category_label, colour, draw_box, draw_hline, five_numbers, legend_square, note, run_entries,
-    short, text, with_legend, Drawn, GREY, HARD, WARN,
+    category_chart, colour, draw_box, draw_hline, five_numbers, legend_square, note, run_entries,
+    short, text, with_legend, Drawn, YAxis, GREY, HARD, WARN,
 };
 use super::goals::grid;
 use crate::input::{ReportInput, ReportRun};
@@ -78,22 +78,17 @@ pub fn max_and_p99<DB: DrawingBackend>(
         .iter()
         .flat_map(|r| truths(r).map(|(_, t)| t.max_force_n))
         .fold(limits(&input.runs[0]).1, f64::max);
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, text(18))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(52)
-        .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..top * 1.12)?;
-    chart
-        .configure_mesh()
-        .light_line_style(WHITE)
-        .bold_line_style(RGBColor(225, 225, 225))
-        .disable_x_mesh()
-        .x_labels(n + 1)
-        .x_label_formatter(&|x| category_label(&names, *x))
-        .y_desc("force (N)")
-        .label_style(text(12))
-        .draw()?;
+    let mut chart = category_chart(
+        area,
+        title,
+        &names,
+        None,
+        YAxis {
+            desc: "force (N)",
+            range: 0.0..top * 1.12,
+            percent: false,
+        },
+    )?;
     for (r, run) in input.runs.iter().enumerate() {
         let max: Vec<f64> = truths(run).map(|(_, t)| t.max_force_n).collect();
         let p99: Vec<f64> = truths(run).map(|(_, t)| t.p99_force_n).collect();
@@ -216,28 +211,22 @@ pub fn time_above_warn<DB: DrawingBackend>(
     }
     area.fill(&WHITE)?;
     let names = run_labels(input);
-    let n = input.runs.len();
     let top = input
         .runs
         .iter()
         .flat_map(|r| truths(r).map(|(_, t)| t.time_above_warn_s))
         .fold(0.1, f64::max);
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, text(18))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(52)
-        .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..top * 1.15)?;
-    chart
-        .configure_mesh()
-        .light_line_style(WHITE)
-        .bold_line_style(RGBColor(225, 225, 225))
-        .disable_x_mesh()
-        .x_labels(n + 1)
-        .x_label_formatter(&|x| category_label(&names, *x))
-        .y_desc("seconds above warn")
-        .label_style(text(12))
-        .draw()?;
+    let mut chart = category_chart(
+        area,
+        title,
+        &names,
+        None,
+        YAxis {
+            desc: "seconds above warn",
+            range: 0.0..top * 1.15,
+            percent: false,
+        },
+    )?;
     for (r, run) in input.runs.iter().enumerate() {
         let v: Vec<f64> = truths(run).map(|(_, t)| t.time_above_warn_s).collect();
         let over = v.iter().filter(|&&s| s > 0.0).count();

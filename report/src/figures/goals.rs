@@ -7,8 +7,8 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use scenarios::report::wilson95;
 
 use super::draw::{
-    category_label, colour, draw_box, draw_interval, five_numbers, note, run_entries, short, text,
-    with_legend, Drawn,
+    category_chart, category_label, colour, draw_box, draw_rate_line, five_numbers, note,
+    run_entries, short, text, with_legend, Drawn, YAxis,
 };
 use super::success::goal_names;
 use crate::input::{ReportInput, ReportRun};
@@ -55,22 +55,17 @@ pub fn to_goal<DB: DrawingBackend>(
     area.fill(&WHITE)?;
     let area = &with_legend(area, &run_entries(input))?;
     let n_runs = input.runs.len();
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, text(18))
-        .margin(12)
-        .x_label_area_size(36)
-        .y_label_area_size(60)
-        .build_cartesian_2d(-0.5..(goals.len() as f64 - 0.5), 0.0..top * 1.08)?;
-    chart
-        .configure_mesh()
-        .light_line_style(WHITE)
-        .bold_line_style(RGBColor(225, 225, 225))
-        .disable_x_mesh()
-        .x_labels(goals.len() + 1)
-        .x_label_formatter(&|x| category_label(&goals, *x))
-        .y_desc(axis)
-        .label_style(text(13))
-        .draw()?;
+    let mut chart = category_chart(
+        area,
+        title,
+        &goals,
+        None,
+        YAxis {
+            desc: axis,
+            range: 0.0..top * 1.08,
+            percent: false,
+        },
+    )?;
     let group = 0.8;
     let width = (group / n_runs as f64).min(0.3);
     for (r, run) in input.runs.iter().enumerate() {
@@ -228,24 +223,17 @@ pub fn start_offset<DB: DrawingBackend>(
         .collect();
     area.fill(&WHITE)?;
     let area = &with_legend(area, &run_entries(input))?;
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, text(18))
-        .margin(12)
-        .x_label_area_size(44)
-        .y_label_area_size(52)
-        .build_cartesian_2d(-0.5..(BINS as f64 - 0.5), 0.0..1.05)?;
-    chart
-        .configure_mesh()
-        .light_line_style(WHITE)
-        .bold_line_style(RGBColor(225, 225, 225))
-        .disable_x_mesh()
-        .x_labels(BINS + 1)
-        .x_label_formatter(&|x| category_label(&labels, *x))
-        .x_desc("start distance from goal 1 (goal tolerances)")
-        .y_desc("last goal reached")
-        .y_label_formatter(&|y| format!("{:.0} %", y * 100.0))
-        .label_style(text(13))
-        .draw()?;
+    let mut chart = category_chart(
+        area,
+        title,
+        &labels,
+        Some("start distance from goal 1 (goal tolerances)"),
+        YAxis {
+            desc: "last goal reached",
+            range: 0.0..1.05,
+            percent: true,
+        },
+    )?;
     let n_runs = input.runs.len();
     for (r, run) in input.runs.iter().enumerate() {
         let c = colour(r);
@@ -265,18 +253,7 @@ pub fn start_offset<DB: DrawingBackend>(
             .filter(|(_, c)| c.1 > 0)
             .map(|(b, &(k, n))| (b as f64 + dx, k as f64 / n as f64, wilson95(k, n)))
             .collect();
-        chart.draw_series(LineSeries::new(
-            points.iter().map(|p| (p.0, p.1)),
-            c.stroke_width(2),
-        ))?;
-        chart.draw_series(
-            points
-                .iter()
-                .map(|p| Circle::new((p.0, p.1), 4, c.filled())),
-        )?;
-        for p in &points {
-            draw_interval(&mut chart, p.0, 0.03, p.2[0], p.2[1])?;
-        }
+        draw_rate_line(&mut chart, &points, c, 0.03)?;
     }
     Ok(())
 }

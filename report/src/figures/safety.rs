@@ -7,8 +7,8 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::draw::{
-    category_label, colour, draw_box, five_numbers, note, run_entries, short, text, with_legend,
-    Drawn,
+    category_chart, colour, draw_box, five_numbers, note, run_entries, short, with_legend, Drawn,
+    YAxis,
 };
 use crate::input::{ReportInput, ReportRun};
 
@@ -41,22 +41,17 @@ pub fn events_by_rule<DB: DrawingBackend>(
     area.fill(&WHITE)?;
     let area = &with_legend(area, &run_entries(input))?;
     let n_runs = input.runs.len();
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, text(18))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(52)
-        .build_cartesian_2d(-0.5..(rules.len() as f64 - 0.5), 0.0..top as f64 * 1.15)?;
-    chart
-        .configure_mesh()
-        .light_line_style(WHITE)
-        .bold_line_style(RGBColor(225, 225, 225))
-        .disable_x_mesh()
-        .x_labels(rules.len() + 1)
-        .x_label_formatter(&|x| category_label(&rules, *x))
-        .y_desc("events")
-        .label_style(text(12))
-        .draw()?;
+    let mut chart = category_chart(
+        area,
+        title,
+        &rules,
+        None,
+        YAxis {
+            desc: "events",
+            range: 0.0..top as f64 * 1.15,
+            percent: false,
+        },
+    )?;
     let group = 0.8;
     let width = (group / n_runs as f64).min(0.3);
     for (r, run) in input.runs.iter().enumerate() {
@@ -120,22 +115,17 @@ pub fn reaction<DB: DrawingBackend>(input: &ReportInput, area: &DrawingArea<DB, 
     // Room per category on a 960 px axis at ~7 px a character.
     let room = (130 / keys.len().max(1)).clamp(8, 26);
     let labels: Vec<String> = keys.iter().map(|k| short(k, room)).collect();
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, text(18))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(-0.5..(keys.len() as f64 - 0.5), 0.0..top.max(1.0) * 1.1)?;
-    chart
-        .configure_mesh()
-        .light_line_style(WHITE)
-        .bold_line_style(RGBColor(225, 225, 225))
-        .disable_x_mesh()
-        .x_labels(keys.len() + 1)
-        .x_label_formatter(&|x| category_label(&labels, *x))
-        .y_desc("milliseconds")
-        .label_style(text(12))
-        .draw()?;
+    let mut chart = category_chart(
+        area,
+        title,
+        &labels,
+        None,
+        YAxis {
+            desc: "milliseconds",
+            range: 0.0..top.max(1.0) * 1.1,
+            percent: false,
+        },
+    )?;
     let n_runs = input.runs.len();
     let group = 0.8;
     let width = (group / n_runs as f64).min(0.3);

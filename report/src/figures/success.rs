@@ -6,7 +6,8 @@ use plotters::prelude::*;
 use scenarios::results::TaskKind;
 
 use super::draw::{
-    category_label, colour, draw_interval, note, run_entries, text, with_legend, Drawn,
+    category_chart, category_label, colour, draw_interval, draw_rate_line, note, run_entries, text,
+    with_legend, Drawn, YAxis,
 };
 use crate::input::ReportInput;
 
@@ -38,28 +39,18 @@ pub fn success<DB: DrawingBackend>(input: &ReportInput, area: &DrawingArea<DB, S
         entries.push(("paper, real arm (20 trials)".into(), BLACK));
     }
     let area = &with_legend(area, &entries)?;
-    let n_goals = goals.len().max(1);
     let n_runs = input.runs.len();
-    let mut chart = ChartBuilder::on(area)
-        .caption(
-            "Cumulative success per goal (95 % Wilson intervals)",
-            text(18),
-        )
-        .margin(12)
-        .x_label_area_size(36)
-        .y_label_area_size(52)
-        .build_cartesian_2d(-0.5..(n_goals as f64 - 0.5), 0.0..1.05)?;
-    chart
-        .configure_mesh()
-        .light_line_style(WHITE)
-        .bold_line_style(RGBColor(225, 225, 225))
-        .disable_x_mesh()
-        .x_labels(n_goals + 1)
-        .x_label_formatter(&|x| category_label(&goals, *x))
-        .y_desc("success rate")
-        .y_label_formatter(&|y| format!("{:.0} %", y * 100.0))
-        .label_style(text(13))
-        .draw()?;
+    let mut chart = category_chart(
+        area,
+        "Cumulative success per goal (95 % Wilson intervals)",
+        &goals,
+        None,
+        YAxis {
+            desc: "success rate",
+            range: 0.0..1.05,
+            percent: true,
+        },
+    )?;
     let group = 0.8;
     let width = (group / n_runs as f64).min(0.3);
     for (r, run) in input.runs.iter().enumerate() {
@@ -132,20 +123,13 @@ pub fn trend<DB: DrawingBackend>(input: &ReportInput, area: &DrawingArea<DB, Shi
             .trend
             .iter()
             .enumerate()
-            .filter_map(|(i, r)| r.goals.get(k).map(|g| (i as f64, g.success_rate, g.ci95)))
+            .filter_map(|(i, r)| {
+                r.goals
+                    .get(k)
+                    .map(|g| (i as f64 + 0.04 * k as f64, g.success_rate, g.ci95))
+            })
             .collect();
-        chart.draw_series(LineSeries::new(
-            points.iter().map(|p| (p.0, p.1)),
-            c.stroke_width(2),
-        ))?;
-        chart.draw_series(
-            points
-                .iter()
-                .map(|p| Circle::new((p.0, p.1), 4, c.filled())),
-        )?;
-        for p in &points {
-            draw_interval(&mut chart, p.0 + 0.04 * k as f64, 0.05, p.2[0], p.2[1])?;
-        }
+        draw_rate_line(&mut chart, &points, c, 0.05)?;
     }
     Ok(())
 }

@@ -356,7 +356,21 @@ const NEVER: &[(&str, &[&str])] = &[
         ],
     ),
     ("faults", &["worldmodel", "scenarios", "sonotwin"]),
-    ("scenarios", &["sonotwin"]),
+    ("scenarios", &["sonotwin", "report"]),
+    // The report reads results and stored runs (the engine's types) and nothing else.
+    (
+        "report",
+        &[
+            "robot_models",
+            "phantoms",
+            "sim",
+            "controllers",
+            "worldmodel",
+            "drivers",
+            "faults",
+            "sonotwin",
+        ],
+    ),
 ];
 
 /// The workspace crates a manifest names under `[dependencies]` (normal and build, not dev).

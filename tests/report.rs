@@ -11,7 +11,7 @@ mod cli_support;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use cli_support::{sonotwin, text};
+use cli_support::{sonotwin, succeeds as ok, text};
 
 const CAROTID: &str = "scenarios/carotid.toml";
 const THYROID: &str = "scenarios/thyroid.toml";
@@ -32,15 +32,19 @@ const FIGURES: [&str; 12] = [
     "reaction-detection",
 ];
 
-fn ok(args: &[&str]) -> String {
-    let out = sonotwin(args);
-    assert!(
-        out.status.success(),
-        "sonotwin {args:?} failed:\n{}\n{}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
-    text(&out.stdout)
+/// `sonotwin run` of the carotid expert with `trials` trials, results to `out`, then `extra`.
+fn carotid_args<'a>(trials: &'a str, out: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "run",
+        CAROTID,
+        "--quiet",
+        "--trials",
+        trials,
+        "--out",
+        s(out),
+    ];
+    args.extend_from_slice(extra);
+    args
 }
 
 /// The command fails; its stderr.
@@ -185,19 +189,11 @@ fn a_campaign_report_and_a_two_run_comparison_open_clean_in_a_browser() {
     let a = dir.path().join("a.json");
     let b = dir.path().join("b.json");
     let rep = dir.path().join("report");
-    let run_out = ok(&[
-        "run",
-        CAROTID,
-        "--quiet",
-        "--trials",
+    let run_out = ok(&carotid_args(
         "6",
-        "--seed",
-        "17",
-        "--out",
-        s(&a),
-        "--report",
-        s(&rep),
-    ]);
+        &a,
+        &["--seed", "17", "--report", s(&rep)],
+    ));
     assert!(
         run_out.contains(&format!("report: {}", rep.join("index.html").display())),
         "{run_out}"
@@ -216,17 +212,7 @@ fn a_campaign_report_and_a_two_run_comparison_open_clean_in_a_browser() {
     assert!(!page.contains("Change of each run from"));
     assert!(page.contains("one stored run of this scenario so far"));
 
-    ok(&[
-        "run",
-        CAROTID,
-        "--quiet",
-        "--trials",
-        "6",
-        "--seed",
-        "18",
-        "--out",
-        s(&b),
-    ]);
+    ok(&carotid_args("6", &b, &["--seed", "18"]));
     let cmp = dir.path().join("compare");
     ok(&["report", s(&a), s(&b), "--out", s(&cmp)]);
     let page = check_files(&cmp);
@@ -301,16 +287,7 @@ fn bad_input_is_refused_naming_the_file_and_nothing_is_left_half_written() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let good = d.join("good.json");
-    ok(&[
-        "run",
-        CAROTID,
-        "--quiet",
-        "--trials",
-        "2",
-        "--out",
-        s(&good),
-        "--no-store",
-    ]);
+    ok(&carotid_args("2", &good, &["--no-store"]));
     let text_of_good = std::fs::read_to_string(&good).unwrap();
     let out = d.join("rep");
     let nothing_left = || {
@@ -360,17 +337,7 @@ fn bad_input_is_refused_naming_the_file_and_nothing_is_left_half_written() {
 
     // One shard of a campaign.
     let part = d.join("part.json");
-    ok(&[
-        "run",
-        CAROTID,
-        "--quiet",
-        "--trials",
-        "2",
-        "--shard",
-        "0/2",
-        "--out",
-        s(&part),
-    ]);
+    ok(&carotid_args("2", &part, &["--shard", "0/2"]));
     let e = fails(&["report", s(&part), "--out", s(&out)]);
     assert!(e.contains("part.json") && e.contains("merge"), "{e}");
     nothing_left();
@@ -383,17 +350,7 @@ fn bad_input_is_refused_naming_the_file_and_nothing_is_left_half_written() {
     let e = fails(&["report", s(&good), "--out", s(&mine)]);
     assert!(e.contains("not a Sonotwin report"), "{e}");
     let fresh = d.join("fresh.json");
-    let e = fails(&[
-        "run",
-        CAROTID,
-        "--quiet",
-        "--trials",
-        "2",
-        "--out",
-        s(&fresh),
-        "--report",
-        s(&mine),
-    ]);
+    let e = fails(&carotid_args("2", &fresh, &["--report", s(&mine)]));
     assert!(e.contains("not a Sonotwin report"), "{e}");
     assert!(
         !fresh.exists(),

@@ -7,26 +7,15 @@ mod cli_support;
 use std::path::Path;
 use std::process::{Command, Output};
 
-use cli_support::{sonotwin, text};
+use cli_support::{sonotwin, succeeds, text};
 use scenarios::report::{read_results, summarise_goals, CampaignResults};
 use scenarios::store::{ResultsStore, RunFilter};
 
 /// The shipped carotid expert (it reaches both goals), a few trials.
 const SCENARIO: &str = "scenarios/carotid.toml";
 
-fn run_ok(args: &[&str]) -> String {
-    let out = sonotwin(args);
-    assert!(
-        out.status.success(),
-        "sonotwin {args:?} failed:\n{}\n{}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
-    text(&out.stdout)
-}
-
 fn campaign(out: &Path, trials: &str) -> String {
-    run_ok(&[
+    succeeds(&[
         "run",
         SCENARIO,
         "--quiet",
@@ -41,7 +30,7 @@ fn campaign(out: &Path, trials: &str) -> String {
 
 /// Shard `index` of 2 of a 2-trial campaign, written to `out`; its stdout.
 fn shard_part(out: &Path, index: u32) -> String {
-    run_ok(&[
+    succeeds(&[
         "run",
         SCENARIO,
         "--quiet",
@@ -98,7 +87,7 @@ fn runs_land_in_the_store_and_history_and_regress_read_them_back() {
 
     // history reads back what the results files say.
     let json: serde_json::Value =
-        serde_json::from_str(&run_ok(&["history", "--store", store_arg, "--json"]))
+        serde_json::from_str(&succeeds(&["history", "--store", store_arg, "--json"]))
             .expect("history --json");
     let runs = json.as_array().expect("runs");
     assert_eq!(runs.len(), 2);
@@ -121,7 +110,7 @@ fn runs_land_in_the_store_and_history_and_regress_read_them_back() {
         .as_str()
         .expect("version")
         .starts_with(env!("CARGO_PKG_VERSION")));
-    let table = run_ok(&["history", "--store", store_arg, "--scenario", SCENARIO]);
+    let table = succeeds(&["history", "--store", store_arg, "--scenario", SCENARIO]);
     assert!(table.contains("#1") && table.contains("#2"), "{table}");
     assert!(
         table.contains("first") && table.contains("+0.00"),
@@ -140,7 +129,7 @@ fn runs_land_in_the_store_and_history_and_regress_read_them_back() {
         serde_json::to_string(&planted_drop(&first)).expect("json"),
     )
     .expect("write");
-    let stdout = run_ok(&[
+    let stdout = succeeds(&[
         "import",
         "--store",
         store_arg,
@@ -190,7 +179,7 @@ fn a_shard_is_not_stored_and_its_merge_is() {
     assert!(!d.join("sonotwin-runs.sqlite").exists());
     let merged = d.join("merged").join("all.json");
     std::fs::create_dir(d.join("merged")).expect("mkdir");
-    let stdout = run_ok(&[
+    let stdout = succeeds(&[
         "merge",
         p0.to_str().expect("utf-8"),
         p1.to_str().expect("utf-8"),
@@ -296,7 +285,7 @@ fn contents_hash(files: &[&str]) -> String {
 fn a_learned_policy_run_is_stored_with_its_checkpoints_contents_hash() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("visual.json");
-    let stdout = run_ok(&[
+    let stdout = succeeds(&[
         "run",
         "scenarios/carotid_visual.toml",
         "--quiet",
@@ -352,7 +341,7 @@ fn import_refuses_shard_parts_and_regress_refuses_interrupted_runs() {
     });
     let cut_path = d.join("cut.json");
     std::fs::write(&cut_path, serde_json::to_string(&cut).expect("json")).expect("write");
-    run_ok(&[
+    succeeds(&[
         "import",
         "--store",
         store_arg,
@@ -362,6 +351,6 @@ fn import_refuses_shard_parts_and_regress_refuses_interrupted_runs() {
     let out = sonotwin(&["regress", "--store", store_arg, "--baseline", "1"]);
     let (_, e) = exits(&out, 1);
     assert!(e.contains("run #2 is partial"), "{e}");
-    let table = run_ok(&["history", "--store", store_arg]);
+    let table = succeeds(&["history", "--store", store_arg]);
     assert!(table.contains("1 (partial)"), "{table}");
 }

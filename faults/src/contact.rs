@@ -54,11 +54,6 @@ pub struct ContactTruth {
     /// `[bin, count]` pairs in bin order (bin `b` holds forces in `[b, b + 1) * 0.25 N`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub force_histogram: Vec<[u32; 2]>,
-    /// The largest true force in each [`FORCE_TRACE_DT_S`] of trial time from 0, in newtons
-    /// rounded to 0.01 N. In memory only: a campaign moves it out of the trial (whose record
-    /// must not depend on which other trials ran) and keeps it for its worst trials alone.
-    #[serde(skip)]
-    pub force_trace_n: Vec<f32>,
 }
 
 struct Recorder {
@@ -195,12 +190,19 @@ impl TruthProbe {
             t.max_torque_nm,
         );
         t.force_histogram = coarse_histogram(&r.force_hist);
-        t.force_trace_n = r
-            .trace
+        t
+    }
+
+    /// The largest true force in each [`FORCE_TRACE_DT_S`] of trial time from 0, in newtons
+    /// rounded to 0.01 N (campaigns keep it for their worst trials only).
+    pub fn force_trace_n(&self) -> Vec<f32> {
+        let Ok(r) = self.0.lock() else {
+            return Vec::new();
+        };
+        r.trace
             .iter()
             .map(|&f| ((f * 100.0).round() / 100.0) as f32)
-            .collect();
-        t
+            .collect()
     }
 }
 
@@ -523,10 +525,11 @@ mod tests {
             .iter()
             .any(|b| b[0] == bin(9.99) || b[0] == bin(10.0)));
         // The trace: 25 slots of 0.1 s, each the largest force in it.
-        assert_eq!(tr.force_trace_n.len(), 25);
-        assert!((f64::from(tr.force_trace_n[3]) - 4.0).abs() < 1e-6);
-        assert!((f64::from(tr.force_trace_n[15]) - 10.0).abs() < 0.011);
-        let peak = tr.force_trace_n.iter().cloned().fold(0.0f32, f32::max);
+        let trace = truth.force_trace_n();
+        assert_eq!(trace.len(), 25);
+        assert!((f64::from(trace[3]) - 4.0).abs() < 1e-6);
+        assert!((f64::from(trace[15]) - 10.0).abs() < 0.011);
+        let peak = trace.iter().cloned().fold(0.0f32, f32::max);
         assert!((f64::from(peak) - tr.max_force_n).abs() < 0.006);
     }
 

@@ -80,7 +80,8 @@ pub fn read_runs(path: &Path) -> Result<Vec<ReportRun>, ReportError> {
             let suite: SuiteResults = serde_json::from_value(value.clone())
                 .map_err(|e| bad(format!("not a suite's results: {e}")))?;
             for m in &suite.members {
-                check_version_of(m).map_err(|why| bad(format!("member {}: {why}", m.scenario)))?;
+                check_version_number(u64::from(m.schema_version))
+                    .map_err(|why| bad(format!("member {}: {why}", m.scenario)))?;
             }
             suite
                 .members
@@ -131,20 +132,14 @@ fn check_version(v: &serde_json::Value) -> Result<(), String> {
             .as_u64()
             .ok_or_else(|| format!("schema_version is {n}, expected an integer"))?,
     };
+    check_version_number(version)
+}
+
+fn check_version_number(version: u64) -> Result<(), String> {
     if version != u64::from(RESULTS_SCHEMA_VERSION) {
         return Err(format!(
             "results format version {version}; this build reads version {RESULTS_SCHEMA_VERSION} \
              (schema/results-v{RESULTS_SCHEMA_VERSION}.json): report it with the build that wrote it"
-        ));
-    }
-    Ok(())
-}
-
-fn check_version_of(r: &CampaignResults) -> Result<(), String> {
-    if r.schema_version != RESULTS_SCHEMA_VERSION {
-        return Err(format!(
-            "results format version {}; this build reads version {RESULTS_SCHEMA_VERSION}",
-            r.schema_version
         ));
     }
     Ok(())
@@ -180,12 +175,8 @@ pub fn check_runs(runs: &mut [ReportRun]) -> Result<(), ReportError> {
                 .and_then(|p| p.file_name())
                 .map(|f| f.to_string_lossy().into_owned())
                 .unwrap_or_default();
-            run.label = format!("{} [{}{}]", labels[i], file, run_number(i));
+            run.label = format!("{} [{} #{}]", labels[i], file, i + 1);
         }
     }
     Ok(())
-}
-
-fn run_number(i: usize) -> String {
-    format!(" #{}", i + 1)
 }

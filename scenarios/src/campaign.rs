@@ -107,11 +107,14 @@ pub fn run_campaign_recorded(
     });
     bar.finish_and_clear();
     let wall_time_s = started.elapsed().as_secs_f64();
-    let trials = runs
+    let (trials, traces): (Vec<_>, Vec<_>) = runs
         .into_iter()
         .flatten()
-        .map(|r| r.map(|r| r.record))
-        .collect::<Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>>>()?
+        .into_iter()
+        .map(|r| (r.record, r.force_trace))
+        .unzip();
+    let traces = traces.into_iter().flatten().collect();
     let requested = indices.len() as u32;
     let partial = (trials.len() < indices.len()).then(|| PartialRun {
         trials_requested: requested,
@@ -130,7 +133,7 @@ pub fn run_campaign_recorded(
             detect_within_s: scenario.faults.detect_within_s(),
         },
     };
-    let mut results = header.results(trials, wall_time_s, partial);
+    let mut results = header.results(trials, traces, wall_time_s, partial);
     results.shard = opts.shard.map(|s| ShardPart {
         index: s.index,
         count: s.count,
@@ -166,21 +169,8 @@ pub struct SafetyParams {
 
 impl ResultsHeader {
     /// The results of `trials` (in trial order): per-goal success, safety summaries and the
-    /// simulated time, summed in trial order.
+    /// simulated time, summed in trial order; of the candidate `traces`, the worst are kept.
     pub fn results(
-        &self,
-        trials: Vec<TrialRecord>,
-        wall_time_s: f64,
-        partial: Option<PartialRun>,
-    ) -> CampaignResults {
-        let mut trials = trials;
-        let traces = crate::results::take_traces(&mut trials);
-        self.results_with_traces(trials, traces, wall_time_s, partial)
-    }
-
-    /// [`Self::results`] of trials whose traces were taken out already (a merge's parts),
-    /// with the candidate traces to keep the worst of.
-    pub fn results_with_traces(
         &self,
         trials: Vec<TrialRecord>,
         traces: Vec<crate::results::ForceTrace>,

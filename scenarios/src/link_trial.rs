@@ -264,5 +264,13 @@ pub fn run_link_trial(
         crate::report::TrialRecord::new(index, seed, subject, &ctx.goal_names, outcome);
     record.safety = Some(safety);
     record.sim_time_s = twin_time;
-    Ok(crate::trial::TrialRun { record })
+    let force_trace = Some(crate::results::ForceTrace {
+        trial: index,
+        max_force_n: record.safety.as_ref().map_or(0.0, |s| s.truth.max_force_n),
+        force_n: truth.force_trace_n(),
+    });
+    Ok(crate::trial::TrialRun {
+        record,
+        force_trace,
+    })
 }

@@ -257,7 +257,7 @@ pub fn merge(parts: Vec<(PathBuf, CampaignResults)>) -> Result<Merged, MergeErro
     }
     let trials = by_trial.into_values().map(|(_, t)| t).collect();
     Ok(Merged {
-        results: header.results_with_traces(trials, traces, wall_time_s, None),
+        results: header.results(trials, traces, wall_time_s, None),
         parts: n_parts,
         shards: first_shard.count,
         cpus,

@@ -75,23 +75,6 @@ pub struct ForceTrace {
     pub force_n: Vec<f32>,
 }
 
-/// Moves each trial's force trace out of its record (in memory they ride along with the
-/// trial's truth), so a trial's record is the same whichever other trials ran beside it.
-pub fn take_traces(trials: &mut [TrialRecord]) -> Vec<ForceTrace> {
-    trials
-        .iter_mut()
-        .filter_map(|t| {
-            let truth = &mut t.safety.as_mut()?.truth;
-            let force_n = std::mem::take(&mut truth.force_trace_n);
-            (!force_n.is_empty()).then_some(ForceTrace {
-                trial: t.trial,
-                max_force_n: truth.max_force_n,
-                force_n,
-            })
-        })
-        .collect()
-}
-
 /// The [`WORST_TRACES`] traces with the largest true force (ties: the lower trial index), each
 /// trial once. The same whether one process ran the campaign or shards did: each part keeps its
 /// own worst, and the campaign's worst are among them.

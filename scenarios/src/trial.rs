@@ -19,7 +19,7 @@ use sim::{BModeImager, PhantomJudge, SharedTwin, Twin};
 
 use crate::baselines::{BaselinePolicy, MotionPart, StopPart};
 use crate::policies::{DescentExpert, DescentExpertConfig, RandomPolicy, ScriptedExpert};
-use crate::results::{StartOffset, TrialRecord};
+use crate::results::{ForceTrace, StartOffset, TrialRecord};
 use crate::scenario::{
     ArmSpec, MotionSource, Physics, PolicySpec, Scenario, StopSource, SubjectSelection, TaskKind,
 };
@@ -194,9 +194,12 @@ impl LoopParts {
     }
 }
 
-/// A trial's outcome (its record holds how much simulated time it covered).
+/// A trial's outcome (its record holds how much simulated time it covered), and its true-force
+/// trace, which the campaign keeps for its worst trials only (so it is not in the record: a
+/// record must not depend on which other trials ran).
 pub struct TrialRun {
     pub record: TrialRecord,
+    pub force_trace: Option<ForceTrace>,
 }
 
 /// Samples the start pose: a uniform offset from the first goal's pose in its probe frame, set
@@ -581,5 +584,13 @@ pub fn run_in_world(
     record.sim_time_s = sim_time_s;
     record.start = Some(world.start.clone());
     record.frames = frames;
-    Ok(TrialRun { record })
+    let force_trace = Some(ForceTrace {
+        trial: *index,
+        max_force_n: record.safety.as_ref().map_or(0.0, |s| s.truth.max_force_n),
+        force_n: tf.truth.force_trace_n(),
+    });
+    Ok(TrialRun {
+        record,
+        force_trace,
+    })
 }

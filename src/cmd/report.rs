@@ -37,7 +37,6 @@ pub fn run(a: ReportArgs) -> Result<()> {
     for path in &a.results {
         runs.extend(report::read_runs(path)?);
     }
-    report::check_runs(&mut runs)?;
     for rrd in &a.recordings {
         if !rrd.is_file() {
             anyhow::bail!("--rrd {}: no such file", rrd.display());
@@ -53,6 +52,31 @@ pub fn run(a: ReportArgs) -> Result<()> {
     });
     let store = super::store::named_or_default(store.as_deref());
     write(runs, &store, a.recordings, &a.out)
+}
+
+/// A run this build has just made (the campaign commands' `--report`).
+pub fn this_build(
+    label: String,
+    results: &scenarios::results::CampaignResults,
+    source: Option<&Path>,
+    store_id: Option<i64>,
+) -> ReportRun {
+    ReportRun {
+        label,
+        results: results.clone(),
+        source: source.map(Path::to_path_buf),
+        software_version: Some(super::store::software_version()),
+        store_id,
+    }
+}
+
+/// The store a report of a campaign reads its trend from: the one the campaign was stored in,
+/// else the one `history` reads.
+pub fn store_of(store: Option<&super::store::RunStore>) -> PathBuf {
+    store.map_or_else(
+        || super::store::named_or_default(None),
+        |s| s.path().to_path_buf(),
+    )
 }
 
 /// Fills in what the store knows of `runs` (each run's build and id, the first run's trend),

@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 
-use super::store::{software_version, RunStore, StoreFlags};
+use super::report as report_cmd;
+use super::store::{RunStore, StoreFlags};
 use crate::output::OutputPath;
-use report::ReportRun;
 use scenarios::campaign::{check, run_campaign_recorded, CampaignOptions};
 use scenarios::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
 use scenarios::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
@@ -238,17 +238,12 @@ pub fn run(a: RunArgs) -> Result<()> {
         None => None,
     };
     if let Some(dir) = &a.report {
-        let run = ReportRun {
-            label: scenario.name.clone(),
-            results: results.clone(),
-            source: a.out.clone(),
-            software_version: Some(software_version()),
-            store_id,
-        };
+        let run =
+            report_cmd::this_build(scenario.name.clone(), &results, a.out.as_deref(), store_id);
         let recordings = a.record.iter().cloned().collect();
-        super::report::write(
+        report_cmd::write(
             vec![run],
-            &report_store(&a, store.as_ref()),
+            &report_cmd::store_of(store.as_ref()),
             recordings,
             dir,
         )?;
@@ -261,15 +256,6 @@ pub fn run(a: RunArgs) -> Result<()> {
         report_check(&check(&scenario, &results))?;
     }
     Ok(())
-}
-
-/// The store a report of this run reads its trend from: the one it was stored in, else the
-/// one `history` would read.
-fn report_store(a: &RunArgs, store: Option<&RunStore>) -> PathBuf {
-    store.map_or_else(
-        || super::store::named_or_default(a.store.store.as_deref()),
-        |s| s.path().to_path_buf(),
-    )
 }
 
 /// After an interrupted campaign has written what finished: say so and exit non-zero.
@@ -329,7 +315,7 @@ fn run_with_baselines(
     others: &[Scenario],
     opts: &CampaignOptions,
     out: Option<&OutputPath>,
-    store: Option<&mut RunStore>,
+    mut store: Option<&mut RunStore>,
     report_dir: Option<&std::path::Path>,
 ) -> Result<()> {
     let mut runs: Vec<(Scenario, bool)> = Vec::new();
@@ -384,8 +370,7 @@ fn run_with_baselines(
     }
     // Each row is a campaign of its own policy (its own scenario hash), stored as its own run.
     let mut ids = vec![None; rows.len()];
-    let store_path = store.as_ref().map(|s| s.path().to_path_buf());
-    if let Some(store) = store {
+    if let Some(store) = store.as_deref_mut() {
         for ((row, s), id) in rows.iter().zip(&stored).zip(ids.iter_mut()) {
             *id = Some(store.append(&row.results, Some(s), out.map(|o| o.path()))?);
         }
@@ -394,16 +379,16 @@ fn run_with_baselines(
         let runs = rows
             .iter()
             .zip(ids)
-            .map(|(row, store_id)| ReportRun {
-                label: row.policy.clone(),
-                results: row.results.clone(),
-                source: out.map(|o| o.path().to_path_buf()),
-                software_version: Some(software_version()),
-                store_id,
+            .map(|(row, id)| {
+                report_cmd::this_build(row.policy.clone(), &row.results, out.map(|o| o.path()), id)
             })
             .collect();
-        let store_path = store_path.unwrap_or_else(|| super::store::named_or_default(None));
-        super::report::write(runs, &store_path, Vec::new(), dir)?;
+        report_cmd::write(
+            runs,
+            &report_cmd::store_of(store.as_deref()),
+            Vec::new(),
+            dir,
+        )?;
     }
     interrupted(partial.as_ref())
 }

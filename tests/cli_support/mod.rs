@@ -16,3 +16,16 @@ pub fn sonotwin(args: &[&str]) -> Output {
 pub fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()
 }
+
+/// `sonotwin ARGS`, which must succeed: its stdout (both streams shown when it fails).
+#[allow(dead_code)] // not every test crate that includes this module calls it
+pub fn succeeds(args: &[&str]) -> String {
+    let out = sonotwin(args);
+    assert!(
+        out.status.success(),
+        "sonotwin {args:?} failed:\n{}\n{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    text(&out.stdout)
+}

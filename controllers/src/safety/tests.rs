@@ -45,6 +45,15 @@ impl Tick {
 }
 
 fn gate(m: &mut SafetyMonitor, t: &Tick, proposed: Option<[f64; 6]>) -> Gate {
+    gate_with(&CartesianKinematics, m, t, proposed)
+}
+
+fn gate_with(
+    kinematics: &dyn Kinematics,
+    m: &mut SafetyMonitor,
+    t: &Tick,
+    proposed: Option<[f64; 6]>,
+) -> Gate {
     let st = state_at(t.q, t.arm_time);
     let inputs = SafetyInputs {
         now_s: t.now,
@@ -53,7 +62,7 @@ fn gate(m: &mut SafetyMonitor, t: &Tick, proposed: Option<[f64; 6]>) -> Gate {
         contact: t.contact,
         period_s: DT,
     };
-    m.gate(&CartesianKinematics, &inputs, proposed.as_ref())
+    m.gate(kinematics, &inputs, proposed.as_ref())
 }
 
 fn q0() -> [f64; 6] {
@@ -1323,15 +1332,7 @@ impl Kinematics for AccelLimited {
 fn a_retract_carries_on_at_least_as_fast_as_the_probe_was_backing_off() {
     let mut m = SafetyMonitor::new(SafetyLimits::default());
     let step = |m: &mut SafetyMonitor, t: &Tick, proposed: [f64; 6]| {
-        let st = state_at(t.q, t.arm_time);
-        let inputs = SafetyInputs {
-            now_s: t.now,
-            arm: Ok(&st),
-            ft: t.ft.as_ref(),
-            contact: t.contact,
-            period_s: DT,
-        };
-        m.gate(&AccelLimited, &inputs, Some(&proposed))
+        gate_with(&AccelLimited, m, t, Some(proposed))
     };
     let per_tick_m = 0.020 * DT;
     let mut q = q0();

@@ -31,8 +31,15 @@ enum Command {
     /// --bench-client, measure the driver's streaming period on loopback).
     #[command(name = "serve-rm65")]
     ServeRm65(cmd::serve::ServeArgs),
-    /// Run a scenario campaign: trials in parallel, success and safety tables, JSON results.
+    /// Run a scenario campaign: trials in parallel, success and safety tables, JSON results
+    /// (on a real arm: a recorded session, one trial at a time, after preflight).
     Run(cmd::run::RunArgs),
+    /// Connect to a real arm (or a served twin) and check it against a deployment scenario:
+    /// controller version, joint limits, tool and payload, F/T in free air, reach, errors,
+    /// link timing. Non-zero on any failure.
+    Preflight(cmd::deploy::PreflightArgs),
+    /// Give the verdicts of a session recorded with `[judge] kind = "record"`, stop by stop.
+    Label(cmd::deploy::LabelArgs),
     /// Merge the part files of a sharded campaign (`run --shard I/N`) into one campaign's
     /// results, refusing missing or duplicated trials.
     Merge(cmd::merge::MergeArgs),
@@ -87,6 +94,8 @@ fn main() -> Result<()> {
         Command::Render(a) => cmd::render::run(a),
         Command::ServeRm65(a) => cmd::serve::run(a),
         Command::Run(a) => cmd::run::run(a),
+        Command::Preflight(a) => cmd::deploy::preflight(a),
+        Command::Label(a) => cmd::deploy::label(a),
         Command::Merge(a) => cmd::merge::run(a),
         Command::Slurm(a) => cmd::slurm::run(a),
         Command::Compare(a) => cmd::compare::run(a),

@@ -59,6 +59,12 @@ pub trait Arm {
     fn stream_joint_target(&mut self, target_rad: &[f64; JOINTS]) -> Result<(), PortError>;
     /// Stops motion; after this, streamed targets are ignored until the next trial.
     fn stop(&mut self, kind: StopKind) -> Result<(), PortError>;
+    /// Makes a stopped arm take targets again, once it has come to rest: a controller accepts
+    /// new motion commands after a stop (its planned moves between deployment trials). Refused
+    /// while the arm is still braking. Arms that never latch a stop need not override it.
+    fn resume(&mut self) -> Result<(), PortError> {
+        Ok(())
+    }
 }
 
 /// One stamped F/T reading.

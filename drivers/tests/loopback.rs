@@ -536,3 +536,40 @@ fn refused_planned_move_says_why() {
         "{lines:?}"
     );
 }
+
+#[test]
+fn the_host_watchdog_stops_the_arm_when_the_loop_goes_quiet() {
+    let (server, tap) = rig_server_tapped(FaultConfig::default());
+    let bound_s = 0.08;
+    let mut c = client_with(&server, |cfg| cfg.watchdog_s = Some(bound_s));
+    let start = c.read_state().unwrap().joint_positions_rad;
+    // A live loop: a new target every period keeps the watchdog quiet.
+    let mut target = start;
+    for _ in 0..20 {
+        target[5] += 0.1f64.to_radians();
+        c.stream_joint_target(&target).unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(c.watchdog_fired().is_none());
+    assert!(tap.lock().unwrap().stops.is_empty());
+    // The loop hangs: the streaming thread notices and commands the stop itself.
+    wait_for("the watchdog's stop to reach the controller", || {
+        !tap.lock().unwrap().stops.is_empty()
+    });
+    let silent = c.watchdog_fired().expect("the watchdog fired");
+    assert!(silent > bound_s, "{silent}");
+    let frames = c.frames_sent();
+    std::thread::sleep(Duration::from_millis(50));
+    assert_eq!(c.frames_sent(), frames, "streaming ended with the stop");
+    // The loop's next call hears of it, named, and later targets are ignored until a new trial.
+    match c.stream_joint_target(&target) {
+        Err(PortError::Fault { detail, .. }) => {
+            assert!(detail.contains("watchdog"), "{detail}")
+        }
+        other => panic!("{other:?}"),
+    }
+    c.stream_joint_target(&target).unwrap();
+    assert_eq!(c.frames_sent(), frames);
+    drop(c);
+    server.shutdown();
+}

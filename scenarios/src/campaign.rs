@@ -201,6 +201,7 @@ impl ResultsHeader {
             trials,
             wall_time_s,
             partial,
+            deployment: None,
         }
     }
 }
@@ -296,6 +297,7 @@ mod tests {
             wall_time_s: 0.0,
             sim_time_s: 0.0,
             partial: None,
+            deployment: None,
         }
     }
 

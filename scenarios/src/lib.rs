@@ -17,6 +17,7 @@ pub mod calibrate;
 pub mod campaign;
 pub mod cluster;
 pub mod dataset;
+pub mod deploy;
 pub mod history;
 pub mod interrupt;
 pub mod learned;

@@ -154,7 +154,7 @@ pub fn success_table(r: &CampaignResults) -> String {
             ]
         })
         .collect();
-    table(
+    let t = table(
         &[
             "Task",
             "Trials",
@@ -165,7 +165,27 @@ pub fn success_table(r: &CampaignResults) -> String {
             "Avg Time (s)",
         ],
         &rows,
-    )
+    );
+    // A deployment's verdicts are not the phantom's: the table says whose they are.
+    match &r.deployment {
+        Some(d) => format!(
+            "{t}\ngoals judged by: {} ({} images; controller {} at {})",
+            judge_words(&d.judge),
+            d.imager,
+            d.controller_version,
+            d.addr
+        ),
+        None => t,
+    }
+}
+
+fn judge_words(judge: &str) -> String {
+    match judge {
+        "served" => "the served twin (its phantom ground truth)".into(),
+        "operator" => "the operator at each stop".into(),
+        "record" => "nobody yet: every stop accepted, to be labelled with `sonotwin label`".into(),
+        other => other.into(),
+    }
 }
 
 pub fn safety_table(r: &CampaignResults) -> String {

@@ -221,6 +221,10 @@ pub struct CampaignResults {
     /// complete.
     #[serde(default)]
     pub partial: Option<PartialRun>,
+    /// Set for a run on a real arm or a served twin (`[arm] driver = "realman"`): the
+    /// controller's software version, who judged the goals, the session folder, preflight.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deployment: Option<crate::deploy::DeploymentInfo>,
 }
 
 /// Which slice of a campaign a part file holds.

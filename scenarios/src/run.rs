@@ -16,6 +16,15 @@ pub fn run_trial(
     campaign_seed: u64,
     observer: &mut dyn EpisodeObserver,
 ) -> Result<TrialRun> {
+    if let crate::scenario::ArmSpec::Realman(spec) = &scenario.arm {
+        // Campaign machinery (threads, shards, recordings, suites) runs on the twin; a real
+        // arm runs one session at a time through `deploy::run_session` (`sonotwin run`).
+        anyhow::bail!(
+            "{}: [arm] driver = \"realman\" (addr = \"{}\") runs through `sonotwin run` alone, one trial at a time on the arm; it cannot be part of a suite, a shard, a recording or a training sweep",
+            scenario.origin(),
+            spec.addr
+        );
+    }
     if scenario.faults.link.is_some() {
         // Link faults live in the protocol: the trial runs through the driver (no observer).
         return crate::link_trial::run_link_trial(ctx, scenario, index, campaign_seed);

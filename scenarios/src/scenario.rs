@@ -61,6 +61,54 @@ pub enum ImagerSpec {
         #[serde(default)]
         workers: usize,
     },
+    /// Deployment: frames from the served twin's scanner over `[arm] station`, rendered at the
+    /// twin's true probe pose on request (a missing or late frame stops the loop; a still probe
+    /// gives identical frames, so there is no frozen-stream check).
+    Served,
+    /// Deployment: a recorded clip (`drivers::imaging::replay` format; a session's
+    /// `trial-NNN/clip` is one), relative to the scenario file, replayed from each trial's start.
+    Replay {
+        clip: PathBuf,
+        #[serde(default)]
+        capture: drivers::imaging::CaptureConfig,
+    },
+    /// Deployment: the scanner's video output through a V4L2 capture card (feature `v4l2`).
+    V4l2 {
+        #[serde(default = "default_v4l2_device")]
+        device: String,
+        /// Requested frame size; the card may choose another.
+        #[serde(default)]
+        width: Option<u32>,
+        #[serde(default)]
+        height: Option<u32>,
+        #[serde(default)]
+        capture: drivers::imaging::CaptureConfig,
+    },
+}
+
+fn default_v4l2_device() -> String {
+    "/dev/video0".into()
+}
+
+impl ImagerSpec {
+    /// Whether this imager needs the in-process twin (the B-mode renderer and the world model
+    /// bootstrap from its true pose) or reads a device, a clip or the served twin.
+    pub fn is_hardware(&self) -> bool {
+        matches!(
+            self,
+            ImagerSpec::Served | ImagerSpec::Replay { .. } | ImagerSpec::V4l2 { .. }
+        )
+    }
+
+    pub fn label(&self) -> &'static str {
+        match self {
+            ImagerSpec::Bmode => "bmode",
+            ImagerSpec::WorldModel { .. } => "world_model",
+            ImagerSpec::Served => "served",
+            ImagerSpec::Replay { .. } => "replay",
+            ImagerSpec::V4l2 { .. } => "v4l2",
+        }
+    }
 }
 
 fn default_wm_frame_rate() -> f64 {
@@ -78,8 +126,9 @@ pub enum ArmSpec {
     /// The physics twin in-process.
     #[default]
     Twin,
-    /// A RealMan controller (or `sonotwin serve-rm65`) over JSON/TCP.
-    Realman { addr: String },
+    /// A RealMan controller (or `sonotwin serve-rm65`) over JSON/TCP, one trial at a time in
+    /// real time (`crate::deploy`).
+    Realman(crate::deploy::RealmanSpec),
 }
 
 /// The policy.
@@ -354,6 +403,10 @@ pub struct Scenario {
     pub imager: ImagerSpec,
     #[serde(default)]
     pub arm: ArmSpec,
+    /// Who judges the goals: the phantom on the twin; the served twin, the operator or a later
+    /// labelling on a real arm.
+    #[serde(default)]
+    pub judge: crate::deploy::JudgeSpec,
     #[serde(default)]
     pub policy: PolicySpec,
     /// Action calibration file (relative to the scenario file); default: the shipped one.
@@ -546,6 +599,7 @@ impl Scenario {
             }
         }
         self.faults.validate()?;
+        crate::deploy::check_scenario(self)?;
         if let Some(c) = &self.contact {
             c.validate()
                 .map_err(|e| anyhow::anyhow!("[contact]: {e}"))?;

@@ -84,3 +84,116 @@ where
     })?;
     Ok(TwinStation { server, sidecar })
 }
+
+/// What lives beside the served twin of a scenario on the server thread: the scanner (the
+/// B-mode renderer at the twin's true probe pose) and the phantom judge.
+pub struct ScenarioStation {
+    imager: sim::BModeImager,
+    judge: sim::PhantomJudge,
+}
+
+/// The station's service: each request runs on the server thread through the sidecar, between
+/// two protocol messages, so it sees the arm as the last reply described it.
+struct SidecarService {
+    handle: server::SidecarHandle<ScenarioStation>,
+    timeout_s: f64,
+}
+
+fn sidecar_error(port: &'static str, e: server::SidecarError) -> controllers::PortError {
+    match e {
+        server::SidecarError::Timeout(timeout_s) => {
+            controllers::PortError::Timeout { port, timeout_s }
+        }
+        server::SidecarError::Gone => controllers::PortError::Disconnected {
+            port,
+            detail: "the served twin has stopped".into(),
+        },
+    }
+}
+
+impl drivers::station::StationService for SidecarService {
+    fn frame(&mut self) -> Result<controllers::Frame, controllers::PortError> {
+        self.handle
+            .call(self.timeout_s, |s| {
+                controllers::Imager::capture(&mut s.imager)
+            })
+            .map_err(|e| sidecar_error("station imager", e))?
+    }
+
+    fn judge(
+        &mut self,
+        goal_index: usize,
+    ) -> Result<controllers::GoalVerdict, controllers::PortError> {
+        self.handle
+            .call(self.timeout_s, move |s| {
+                controllers::GoalJudge::judge(&mut s.judge, goal_index)
+            })
+            .map_err(|e| sidecar_error("station judge", e))?
+    }
+
+    fn truth(&mut self, goal_index: usize) -> Option<controllers::GroundTruth> {
+        self.handle
+            .call(self.timeout_s, move |s| {
+                controllers::GoalJudge::ground_truth(&mut s.judge, goal_index)
+            })
+            .ok()
+            .flatten()
+    }
+}
+
+/// How `serve-rm65 --scenario` stands the scenario's twin up.
+#[derive(Clone, Debug, Default)]
+pub struct ScenarioServeOptions {
+    /// The payload the controller reports instead of the model's probe (a wrong tool
+    /// configuration, for preflight's tests).
+    pub payload_kg: Option<f64>,
+}
+
+/// The served twin of a deployment scenario: its first subject's phantom placed by
+/// `[placement]`, with tissue contact, the arm at the neck home pose (or, where that touches
+/// the skin, at trial 0's start pose), the probe as the controller's tool; and the station's
+/// service for frames and verdicts. The backend must be served on this thread (the twin is not
+/// `Send`); the service may go to any thread.
+pub fn scenario_backend(
+    scenario: &crate::scenario::Scenario,
+    options: &ScenarioServeOptions,
+) -> Result<(
+    Box<dyn ControllerBackend>,
+    Box<dyn drivers::station::StationService>,
+)> {
+    let ctx = crate::trial::CampaignContext::new(scenario)?;
+    let world = crate::trial::build_world(&ctx, scenario, 0, scenario.seed)
+        .context("building the served twin")?;
+    {
+        let mut twin = world.twin.borrow_mut();
+        let start = twin.joint_positions();
+        let home = robot_models::RM65B_NECK_HOME_DEG.map(f64::to_radians);
+        twin.set_joint_positions(&home)
+            .context("placing the twin at its home pose")?;
+        if twin.last_contact().wrench_on_probe_base.force_n.norm() > 1e-6 {
+            twin.set_joint_positions(&start)
+                .context("placing the twin at trial 0's start pose")?;
+        }
+    }
+    let imager = sim::BModeImager::new(
+        world.twin.clone(),
+        world.phantom.clone(),
+        phantoms::render::ProbeConfig::default(),
+        world.base_from_phantom,
+    )
+    .map_err(|e| anyhow::anyhow!("the served scanner: {e}"))?;
+    let judge = ctx.judge(&world);
+    let mut backend = twin_port_backend(&world.twin, ctx.model.clone());
+    if let Some(kg) = options.payload_kg {
+        backend.set_payload_kg(kg);
+    }
+    let (handle, jobs) = server::sidecar_channel::<ScenarioStation>();
+    let sidecar = server::Sidecar::new(backend, ScenarioStation { imager, judge }, jobs);
+    Ok((
+        Box::new(sidecar),
+        Box::new(SidecarService {
+            handle,
+            timeout_s: 2.0,
+        }),
+    ))
+}

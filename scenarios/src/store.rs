@@ -536,6 +536,7 @@ pub(crate) mod tests {
             wall_time_s: 1.5,
             sim_time_s: 30.0,
             partial: None,
+            deployment: None,
         }
     }
 

@@ -21,7 +21,7 @@ use crate::baselines::{BaselinePolicy, MotionPart, StopPart};
 use crate::policies::{DescentExpert, DescentExpertConfig, RandomPolicy, ScriptedExpert};
 use crate::results::{ForceTrace, StartOffset, TrialRecord};
 use crate::scenario::{
-    ArmSpec, MotionSource, Physics, PolicySpec, Scenario, StopSource, SubjectSelection, TaskKind,
+    MotionSource, Physics, PolicySpec, Scenario, StopSource, SubjectSelection, TaskKind,
 };
 use crate::strip::{FrameStrip, Tee};
 use faults::AdversarialPolicy;
@@ -76,13 +76,6 @@ impl CampaignContext {
     }
 
     fn load(scenario: &Scenario) -> Result<Self> {
-        if let ArmSpec::Realman { addr } = &scenario.arm {
-            bail!(
-                "[arm] driver = \"realman\" (addr = \"{addr}\"): campaigns run on the twin \
-                 (driver = \"twin\"); the RealMan driver is reached through `sonotwin serve-rm65` \
-                 and the driver tests, not yet from a scenario"
-            );
-        }
         let model = Arc::new(KinematicModel::rm65b().context("loading the RM65-B model")?);
         let calibration = scenario.load_calibration()?;
         if let SubjectSelection::Group(g) = &scenario.subjects {

@@ -30,6 +30,8 @@ pub enum SimError {
     },
     #[error("obstacle `{name}`: {detail}")]
     BadObstacle { name: String, detail: String },
+    #[error("joint {joint} is still braking from a stop; resume once the arm is at rest")]
+    StillStopping { joint: usize },
     #[error("cannot wait until {target_s} s: {detail}")]
     BadWait { target_s: f64, detail: String },
     #[error("{engine} physics: {detail}")]

@@ -25,7 +25,9 @@ pub fn share(twin: Twin) -> SharedTwin {
 
 fn to_port_error(port: &'static str, e: SimError) -> PortError {
     match e {
-        SimError::OutOfLimits { .. } | SimError::NonFinite { .. } => PortError::Rejected {
+        SimError::OutOfLimits { .. }
+        | SimError::NonFinite { .. }
+        | SimError::StillStopping { .. } => PortError::Rejected {
             port,
             detail: e.to_string(),
         },
@@ -72,6 +74,13 @@ impl Arm for SimArm {
     fn stop(&mut self, kind: StopKind) -> Result<(), PortError> {
         self.twin.borrow_mut().stop(kind);
         Ok(())
+    }
+
+    fn resume(&mut self) -> Result<(), PortError> {
+        self.twin
+            .borrow_mut()
+            .resume()
+            .map_err(|e| to_port_error("arm", e))
     }
 }
 

@@ -170,6 +170,11 @@ impl JointServo {
         !matches!(self.mode, Mode::Tracking)
     }
 
+    /// Whether a stop has brought the joint to rest.
+    pub fn is_at_rest_after_stop(&self) -> bool {
+        matches!(self.mode, Mode::Stopped)
+    }
+
     /// Teleport (trial start): at rest at `q`, tracking `q`.
     pub fn reset(&mut self, q: f64) {
         self.q = q;

@@ -439,7 +439,30 @@ impl Twin {
         })
     }
 
-    /// Stops the arm; streamed frames are ignored until [`Self::set_joint_positions`].
+    /// After a stop, once every joint has come to rest: tracking again, holding where it
+    /// stopped (a controller takes new commands after a stop). `Err` with the reason while a
+    /// joint is still braking. The stop stays on record ([`Self::last_stop_kind`]).
+    pub fn resume(&mut self) -> Result<(), SimError> {
+        if !self.is_stopped() {
+            return Ok(());
+        }
+        if let Some(k) = self
+            .servos
+            .iter()
+            .position(|s| s.is_stopped() && !s.is_at_rest_after_stop())
+        {
+            return Err(SimError::StillStopping { joint: k + 1 });
+        }
+        for s in &mut self.servos {
+            let q = s.q;
+            s.reset(q);
+        }
+        self.last_frame_s = None;
+        Ok(())
+    }
+
+    /// Stops the arm; streamed frames are ignored until [`Self::set_joint_positions`] or
+    /// [`Self::resume`].
     pub fn stop(&mut self, kind: StopKind) {
         // An emergency stop stays on record even if a slow one follows (a report must see it).
         if self.last_stop != Some(StopKind::Emergency) {

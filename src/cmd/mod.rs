@@ -4,6 +4,7 @@ pub mod calibrate;
 pub mod compare;
 pub mod dataset;
 pub mod demo;
+pub mod deploy;
 pub mod eval;
 pub mod history;
 pub mod import;

@@ -88,6 +88,12 @@ pub struct RunArgs {
     pub report: Option<PathBuf>,
     #[command(flatten)]
     pub store: StoreFlags,
+    /// On a real arm (`[arm] driver = "realman"`): the session folder (new or empty; default
+    /// `sessions/<scenario>-<UTC time>`).
+    #[arg(long, value_name = "DIR")]
+    pub session: Option<PathBuf>,
+    #[command(flatten)]
+    pub arm: super::deploy::ArmFlags,
 }
 
 /// The shard this run covers: `--shard`, else the batch system's task index (said on stderr,
@@ -132,7 +138,17 @@ pub fn run(a: RunArgs) -> Result<()> {
     if scenarios::suite::is_suite(&text) {
         return run_suite(a);
     }
-    let scenario = Scenario::load(&a.scenario)?;
+    let mut scenario = Scenario::load(&a.scenario)?;
+    a.arm.apply(&mut scenario)?;
+    if matches!(scenario.arm, scenarios::scenario::ArmSpec::Realman(_)) {
+        return super::deploy::run_deployment(&a, &scenario);
+    }
+    if a.session.is_some() {
+        bail!(
+            "--session records a run on a real arm; {} runs on the twin",
+            scenario.origin()
+        );
+    }
     let shard = resolve_shard(&a)?;
     let opts = CampaignOptions {
         trials: a.trials.unwrap_or(scenario.trials),

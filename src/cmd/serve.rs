@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::ValueEnum;
 use serde::Serialize;
 
@@ -45,10 +45,20 @@ pub struct ServeArgs {
     /// (simulated) arm.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub addr: SocketAddr,
-    /// Scenario file (start pose, subject, faults). Parsing it is the application's; until it
-    /// is wired the defaults are used and the file is only checked to exist.
+    /// Serve a deployment scenario's twin: its first subject's phantom placed by
+    /// `[placement]`, with tissue contact, and the station (frames from the twin's scanner and
+    /// its goal verdicts) on --station-addr, so `sonotwin run` of the same scenario runs the
+    /// whole deployment path against it. Without it: the bare twin in free air.
     #[arg(long)]
     pub scenario: Option<PathBuf>,
+    /// Where the station listens (with --scenario); port 0 picks a free one. The second line
+    /// of stdout says where it is.
+    #[arg(long, default_value = "127.0.0.1:0")]
+    pub station_addr: SocketAddr,
+    /// The payload the controller reports (kg) instead of the probe's (with --scenario): a
+    /// wrongly configured tool, which preflight must catch.
+    #[arg(long)]
+    pub payload_kg: Option<f64>,
     #[arg(long, value_enum, default_value_t = BackendKind::Twin)]
     pub backend: BackendKind,
     /// Trial seed of the twin (F/T noise streams).
@@ -194,14 +204,21 @@ struct Report {
 }
 
 pub fn run(a: ServeArgs) -> Result<()> {
-    if let Some(path) = &a.scenario {
-        if !path.is_file() {
-            bail!("--scenario {}: no such file", path.display());
+    let scenario = a
+        .scenario
+        .as_deref()
+        .map(scenarios::scenario::Scenario::load)
+        .transpose()?;
+    if scenario.is_some() && a.backend != BackendKind::Twin {
+        bail!("--scenario serves the scenario's twin; it does not go with --backend rig");
+    }
+    if let Some(kg) = a.payload_kg {
+        if scenario.is_none() {
+            bail!("--payload-kg {kg}: needs --scenario (it configures the scenario's served tool)");
         }
-        tracing::warn!(
-            scenario = %path.display(),
-            "serve-rm65 does not read scenarios yet; serving the default twin"
-        );
+        if !(kg.is_finite() && (0.0..=5.0).contains(&kg)) {
+            bail!("--payload-kg {kg}: expected 0..=5 kg");
+        }
     }
     let faults = a.faults();
     faults
@@ -230,11 +247,36 @@ pub fn run(a: ServeArgs) -> Result<()> {
     // the handler in place (without it, the signal kills the process and the report is lost).
     scenarios::interrupt::install();
     let tap: Tap = Arc::new(Mutex::new(TapRecord::default()));
-    let mut backend = TappedBackend::new(make_backend(a.backend, a.seed)?, tap.clone());
+    let (inner, station_service) = match &scenario {
+        Some(s) => {
+            let options = scenarios::station::ScenarioServeOptions {
+                payload_kg: a.payload_kg,
+            };
+            let (backend, service) = scenarios::station::scenario_backend(s, &options)?;
+            (backend, Some(service))
+        }
+        None => (make_backend(a.backend, a.seed)?, None),
+    };
+    let mut backend = TappedBackend::new(inner, tap.clone());
     let listener = server::bind(config.addr)?;
     let bound = listener.local_addr()?;
-    // First line of stdout, for scripts that bind port 0.
+    let station = match station_service {
+        Some(service) => {
+            let l = drivers::station::bind(a.station_addr)
+                .with_context(|| format!("--station-addr {}", a.station_addr))?;
+            Some(drivers::station::StationServer::spawn(
+                l,
+                service,
+                drivers::station::StationConfig::default(),
+            )?)
+        }
+        None => None,
+    };
+    // First line of stdout, for scripts that bind port 0; the station's address second.
     println!("serve-rm65: listening on {bound}");
+    if let Some(st) = &station {
+        println!("serve-rm65: station on {}", st.addr());
+    }
     std::io::stdout().flush()?;
 
     let shutdown = Arc::new(AtomicBool::new(false));
@@ -272,6 +314,9 @@ pub fn run(a: ServeArgs) -> Result<()> {
         })
     };
     server::serve(listener, &config, &mut backend, &shutdown, &stats);
+    if let Some(st) = station {
+        st.shutdown();
+    }
     // `serve` returns only once the watcher set `shutdown`; a panicked watcher is the only other
     // way here, and then a signal is the likeliest reason anyone stopped it.
     let stopped_by = watcher.join().unwrap_or(StopReason::Signal);

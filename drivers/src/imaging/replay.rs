@@ -479,6 +479,15 @@ impl ClipWriter {
         Ok(())
     }
 
+    /// Flushes the CSV index so far (a recording session calls it every second, so a power cut
+    /// loses at most that much of the index; each PNG is complete once `push` returns).
+    pub fn flush(&mut self) -> Result<(), CaptureError> {
+        use std::io::Write;
+        self.csv
+            .flush()
+            .map_err(|e| clip_err(&self.dir.join("frames.csv"), e.to_string()))
+    }
+
     /// Flushes the CSV.
     pub fn finish(mut self) -> Result<PathBuf, CaptureError> {
         use std::io::Write;

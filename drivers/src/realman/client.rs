@@ -83,6 +83,11 @@ pub struct RealmanConfig {
     pub rules: StreamRules,
     /// Longest accepted line from the controller.
     pub max_line_bytes: usize,
+    /// Host-side watchdog: while streaming, if the loop sets no new target for this long, the
+    /// streaming thread stops sending and commands `set_arm_stop` itself. Without it the thread
+    /// would go on streaming the last target for as long as the process lives (a hung loop
+    /// holding the probe against a moving patient). `None`: no watchdog.
+    pub watchdog_s: Option<f64>,
 }
 
 impl Default for RealmanConfig {
@@ -102,6 +107,7 @@ impl Default for RealmanConfig {
             torque_range_nm: 8.0,
             rules: StreamRules::CLIENT_DEFAULT,
             max_line_bytes: DEFAULT_MAX_LINE_BYTES,
+            watchdog_s: None,
         }
     }
 }
@@ -145,6 +151,15 @@ impl RealmanConfig {
                 self.force_poll_interval_s,
                 ">= 0",
             ));
+        }
+        if let Some(w) = self.watchdog_s {
+            if !(w.is_finite() && w >= 2.0 * self.stream_period_s) {
+                return Err(bad(
+                    "watchdog_s",
+                    w,
+                    "at least two streaming periods (or none)",
+                ));
+            }
         }
         if self.max_line_bytes < 1024 {
             return Err(bad("max_line_bytes", self.max_line_bytes as f64, ">= 1024"));
@@ -194,6 +209,11 @@ struct StreamShared {
     log: SendLog,
     /// Frames that could not be sent on time because the thread woke too late.
     overruns: u64,
+    /// When the loop last set a target (the watchdog's reference).
+    target_set_at: Option<Instant>,
+    /// Set by the streaming thread when the watchdog stopped the arm: how long the loop had
+    /// been silent. The next call of the loop reports it.
+    watchdog_fired: Option<f64>,
 }
 
 struct Streamer {
@@ -214,8 +234,24 @@ fn write_line(stream: &Mutex<TcpStream>, line: &[u8]) -> std::io::Result<()> {
     s.flush()
 }
 
+/// How long the loop has been silent, when that is past the watchdog's bound.
+fn watchdog_silence(
+    g: &StreamShared,
+    watchdog: Option<Duration>,
+    now: Instant,
+) -> Option<Duration> {
+    let bound = watchdog?;
+    let silent = now.saturating_duration_since(g.target_set_at?);
+    (silent > bound).then_some(silent)
+}
+
 impl Streamer {
-    fn spawn(writer: Arc<Mutex<TcpStream>>, period_s: f64, follow: bool) -> Self {
+    fn spawn(
+        writer: Arc<Mutex<TcpStream>>,
+        period_s: f64,
+        follow: bool,
+        watchdog_s: Option<f64>,
+    ) -> Self {
         let shared = Arc::new((
             Mutex::new(StreamShared {
                 target: None,
@@ -225,13 +261,23 @@ impl Streamer {
                 error: None,
                 log: SendLog::new(period_s, 100_000),
                 overruns: 0,
+                target_set_at: None,
+                watchdog_fired: None,
             }),
             Condvar::new(),
         ));
         let thread_shared = Arc::clone(&shared);
         let handle = std::thread::Builder::new()
             .name("realman-stream".into())
-            .spawn(move || Self::run(thread_shared, writer, period_s, follow))
+            .spawn(move || {
+                Self::run(
+                    thread_shared,
+                    writer,
+                    period_s,
+                    follow,
+                    watchdog_s.map(Duration::from_secs_f64),
+                )
+            })
             .ok();
         Self { shared, handle }
     }
@@ -241,6 +287,7 @@ impl Streamer {
         writer: Arc<Mutex<TcpStream>>,
         period_s: f64,
         follow: bool,
+        watchdog: Option<Duration>,
     ) {
         let period = Duration::from_secs_f64(period_s);
         let (m, cv) = &*shared;
@@ -280,8 +327,15 @@ impl Streamer {
                 lock(m).overruns += missed;
             }
             let frame = {
-                let g = lock(m);
+                let mut g = lock(m);
                 if !g.active || g.error.is_some() {
+                    None
+                } else if let Some(silent) = watchdog_silence(&g, watchdog, now) {
+                    g.active = false;
+                    g.target = None;
+                    g.watchdog_fired = Some(silent.as_secs_f64());
+                    drop(g);
+                    Self::watchdog_stop(&writer, silent);
                     None
                 } else {
                     g.target
@@ -318,6 +372,24 @@ impl Streamer {
                     g.active = false;
                 }
             }
+        }
+    }
+
+    /// The watchdog's stop: `set_arm_stop` written from this thread (the loop's thread is the
+    /// one that is not answering). Its reply reaches the loop's reader as an unasked reply.
+    fn watchdog_stop(writer: &Mutex<TcpStream>, silent: Duration) {
+        warn!(
+            silent_s = silent.as_secs_f64(),
+            "host watchdog: no new target from the loop; commanding set_arm_stop"
+        );
+        let line = Command::SetArmStop.encode().map(|s| frame_line(&s));
+        match line {
+            Ok(line) => {
+                if let Err(e) = write_line(writer, &line) {
+                    warn!("host watchdog: set_arm_stop could not be written: {e}");
+                }
+            }
+            Err(e) => warn!("host watchdog: cannot encode set_arm_stop: {e}"),
         }
     }
 
@@ -428,8 +500,12 @@ impl RealmanClient {
             )))
             .map_err(io)?;
         let writer = Arc::new(Mutex::new(writer));
-        let streamer =
-            Streamer::spawn(Arc::clone(&writer), config.stream_period_s, config.follow());
+        let streamer = Streamer::spawn(
+            Arc::clone(&writer),
+            config.stream_period_s,
+            config.follow(),
+            config.watchdog_s,
+        );
         let mut client = Self {
             codec: LineCodec::new(config.max_line_bytes),
             config,
@@ -761,6 +837,34 @@ impl RealmanClient {
         Ok(())
     }
 
+    /// `get_current_tool_frame`: the active tool's name and pose in the flange frame, and its
+    /// payload (kg) with the centre of mass in the flange frame.
+    pub fn read_tool_frame(
+        &mut self,
+    ) -> Result<(super::message::NamedFrame, f64, nalgebra::Vector3<f64>), RealmanError> {
+        match self.request(Command::GetCurrentToolFrame)? {
+            Reply::ToolFrame {
+                frame,
+                payload_kg,
+                com_m,
+            } => Ok((frame, payload_kg, com_m)),
+            other => Err(unexpected("get_current_tool_frame", &other)),
+        }
+    }
+
+    /// `get_joint_min_pos` and `get_joint_max_pos`: the controller's joint limits (radians).
+    pub fn read_joint_limits(&mut self) -> Result<([f64; JOINTS], [f64; JOINTS]), RealmanError> {
+        let min = match self.request(Command::GetJointMinPos)? {
+            Reply::JointMinPos { joint_rad } => joint_rad,
+            other => return Err(unexpected("get_joint_min_pos", &other)),
+        };
+        let max = match self.request(Command::GetJointMaxPos)? {
+            Reply::JointMaxPos { joint_rad } => joint_rad,
+            other => return Err(unexpected("get_joint_max_pos", &other)),
+        };
+        Ok((min, max))
+    }
+
     /// `get_current_arm_state`, including the controller's error list.
     pub fn read_arm_report(
         &mut self,
@@ -887,6 +991,7 @@ impl RealmanClient {
     /// last frame sent (or the measured position before the first frame).
     pub fn set_stream_target(&mut self, target_rad: &[f64; JOINTS]) -> Result<(), RealmanError> {
         self.check_link()?;
+        self.check_watchdog()?;
         if self.stopped {
             // Port contract: after a stop, streamed targets are ignored until the next trial.
             debug!("stream target ignored: arm stopped");
@@ -916,8 +1021,27 @@ impl RealmanClient {
             s.last_sent = None;
         }
         s.target = Some(*target_rad);
+        s.target_set_at = Some(Instant::now());
         s.active = true;
         Ok(())
+    }
+
+    /// Reports (once) a stop the watchdog made; the arm then counts as stopped, as after
+    /// [`stop_arm`](Self::stop_arm).
+    fn check_watchdog(&mut self) -> Result<(), RealmanError> {
+        let fired = self.streamer.shared().watchdog_fired.take();
+        match (fired, self.config.watchdog_s) {
+            (Some(silent_s), Some(bound_s)) => {
+                self.stopped = true;
+                Err(RealmanError::Watchdog { silent_s, bound_s })
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Whether the host watchdog stopped the arm since the last target (without clearing it).
+    pub fn watchdog_fired(&self) -> Option<f64> {
+        self.streamer.shared().watchdog_fired
     }
 
     /// Stops streaming (the arm holds the last frame) without stopping the arm.

@@ -163,6 +163,8 @@ pub enum RealmanError {
     Unsupported { detail: String },
     #[error("invalid driver configuration: {detail}")]
     Config { detail: String },
+    #[error("host watchdog: the loop set no new target for {silent_s:.3} s (bound {bound_s:.3} s); streaming ended and the arm was commanded to stop")]
+    Watchdog { silent_s: f64, bound_s: f64 },
 }
 
 impl RealmanError {
@@ -179,12 +181,12 @@ impl RealmanError {
                 port,
                 detail: e.to_string(),
             },
-            e @ (RealmanError::Controller { .. } | RealmanError::ForceFrozen { .. }) => {
-                PortError::Fault {
-                    port,
-                    detail: e.to_string(),
-                }
-            }
+            e @ (RealmanError::Controller { .. }
+            | RealmanError::ForceFrozen { .. }
+            | RealmanError::Watchdog { .. }) => PortError::Fault {
+                port,
+                detail: e.to_string(),
+            },
             e => PortError::Other {
                 port,
                 detail: e.to_string(),

@@ -213,6 +213,12 @@ impl<A: Arm, F: ForceTorqueSensor, C: Clock> PortBackend<A, F, C> {
         &mut self.arm
     }
 
+    /// The payload this controller reports (`get_current_tool_frame`); a served twin set up
+    /// with the wrong one is how preflight's payload check is tested.
+    pub fn set_payload_kg(&mut self, payload_kg: f64) {
+        self.config.payload_kg = payload_kg;
+    }
+
     pub fn ft(&mut self) -> &mut F {
         &mut self.ft
     }
@@ -443,6 +449,9 @@ impl<A: Arm, F: ForceTorqueSensor, C: Clock> ControllerBackend for PortBackend<A
                 )));
             }
         }
+        // A planned move is a new command: after a stop the controller takes it once the arm
+        // is at rest (streamed frames stay ignored until then, as after any stop).
+        self.arm.resume()?;
         if self.active.is_some() {
             // A new plan replaces the old; its caller is told the old one did not arrive.
             self.finish_plan(false);
@@ -480,6 +489,7 @@ impl<A: Arm, F: ForceTorqueSensor, C: Clock> ControllerBackend for PortBackend<A
                 "movel needs the arm's kinematics, which this backend lacks".into(),
             ));
         };
+        self.arm.resume()?;
         let state = self.read()?;
         let plan = LinePlan::new(
             state.tcp_pose,

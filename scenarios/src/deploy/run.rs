@@ -1,0 +1,557 @@
+//! A deployment session: the scenario's campaign through the RealMan driver, one trial at a
+//! time in real time, with the same loop and safety monitor as on the twin.
+//!
+//! The order of stages, per session: check the session folder, connect, preflight (refuse to
+//! move on any failure), then per trial: plan the start pose from the scenario's model, move
+//! there with the probe lifted, wait for the operator, run the loop (recording as it goes),
+//! record the trial, and decide what comes next after a safety stop or a lost link.
+
+use std::cell::RefCell;
+use std::path::PathBuf;
+use std::rc::Rc;
+use std::time::Instant;
+
+use anyhow::{anyhow, bail, Context, Result};
+use controllers::episode::{run_episode, EndReason, EpisodeObserver, EpisodePorts, TickRecord};
+use controllers::safety::SafetyEvent;
+use controllers::seed::stream_seed;
+use controllers::{Decision, Frame, Imager};
+use drivers::realman::{RealmanClient, SharedClient};
+use drivers::station::{ServedImager, ServedJudge, StationClient, StationClientConfig};
+use drivers::WallClock;
+use nalgebra::Translation3;
+use robot_models::{FrameId, IkOptions};
+use serde::{Deserialize, Serialize};
+
+use super::config::{AfterSafetyStop, BetweenTrials, JudgeSpec, OnLinkLoss, RealmanSpec};
+use super::judges::{SessionJudge, SharedConsole, Verdicts};
+use super::preflight::{run_preflight, PreflightReport};
+use super::session::{create_session_dir, write_json_atomic, LastFrame, TrialRecorder};
+use crate::campaign::{ResultsHeader, SafetyParams};
+use crate::report::{CampaignResults, PartialRun, TrialRecord};
+use crate::scenario::{ArmSpec, ImagerSpec, Scenario};
+use crate::trial::{build_policy, build_world, CampaignContext, LoopParts};
+
+/// What a deployment run was, in its results file (`deployment`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DeploymentInfo {
+    pub driver: String,
+    pub addr: String,
+    /// The controller's software (`Product_version`), as preflight read it.
+    pub controller_version: String,
+    /// Who judged the goals: `served` (the served twin), `operator`, `record` (the policy's
+    /// word, to be labelled with `sonotwin label`).
+    pub judge: String,
+    pub imager: String,
+    /// The recorded session's folder.
+    pub session: String,
+    pub preflight: PreflightReport,
+    /// Faults and operator decisions that ended or changed the session, in order.
+    #[serde(default)]
+    pub notes: Vec<String>,
+}
+
+/// How to run a session.
+pub struct DeployOptions {
+    pub trials: u32,
+    pub seed: u64,
+    /// The session folder (new or empty).
+    pub session: PathBuf,
+    pub console: SharedConsole,
+}
+
+/// The results of a session (also written to `SESSION/results.json`).
+pub struct SessionOutcome {
+    pub results: CampaignResults,
+    /// `false` when preflight failed and nothing moved (`results` then holds no trials).
+    pub preflight_passed: bool,
+}
+
+fn realman_spec(scenario: &Scenario) -> Result<&RealmanSpec> {
+    match &scenario.arm {
+        ArmSpec::Realman(spec) => Ok(spec),
+        ArmSpec::Twin => bail!(
+            "{}: [arm] driver = \"twin\": a deployment session needs driver = \"realman\"",
+            scenario.origin()
+        ),
+    }
+}
+
+/// Connects to the controller. The session's clock is the driver's and the loop's.
+pub fn connect(spec: &RealmanSpec, clock: WallClock) -> Result<RealmanClient> {
+    RealmanClient::connect(spec.driver_config(), clock)
+        .map_err(|e| anyhow!("[arm] addr = \"{}\": {e}", spec.addr))
+}
+
+/// Connects and runs preflight only (`sonotwin preflight`).
+pub fn preflight_only(scenario: &Scenario) -> Result<PreflightReport> {
+    let spec = realman_spec(scenario)?;
+    let ctx = CampaignContext::new(scenario)?;
+    let mut client = connect(spec, WallClock::start_now())?;
+    let report = run_preflight(&mut client, spec, scenario, &ctx);
+    client.close();
+    Ok(report)
+}
+
+/// The station of the served twin, where the scenario reads frames or verdicts from it.
+fn station(spec: &RealmanSpec) -> Result<StationClient> {
+    let addr = spec
+        .station
+        .as_deref()
+        .ok_or_else(|| anyhow!("[arm] station: the served imager and judge need the served twin's station address (serve-rm65 prints it)"))?;
+    StationClient::connect(addr, StationClientConfig::default())
+        .map_err(|e| anyhow!("[arm] station = \"{addr}\": {e}"))
+}
+
+/// The imager of a trial on hardware.
+fn hardware_imager(
+    scenario: &Scenario,
+    served: Option<ServedImager<WallClock>>,
+    clock: &WallClock,
+) -> Result<Box<dyn Imager>> {
+    Ok(match &scenario.imager {
+        ImagerSpec::Served => Box::new(
+            served.ok_or_else(|| anyhow!("[imager] kind = \"served\": no station connection"))?,
+        ),
+        ImagerSpec::Replay { clip, capture } => {
+            let dir = scenario.base_dir.join(clip);
+            Box::new(
+                drivers::imaging::replay_imager(&dir, clock.clone(), capture.clone())
+                    .map_err(|e| anyhow!("[imager] clip = {}: {e}", dir.display()))?,
+            )
+        }
+        ImagerSpec::V4l2 {
+            device,
+            width,
+            height,
+            capture,
+        } => v4l2_imager(device, *width, *height, capture, clock)?,
+        other => bail!(
+            "[imager] kind = \"{}\" needs the in-process twin; on a real arm use served, replay or v4l2",
+            other.label()
+        ),
+    })
+}
+
+#[cfg(feature = "v4l2")]
+fn v4l2_imager(
+    device: &str,
+    width: Option<u32>,
+    height: Option<u32>,
+    capture: &drivers::imaging::CaptureConfig,
+    clock: &WallClock,
+) -> Result<Box<dyn Imager>> {
+    let config = drivers::imaging::v4l2::V4l2Config {
+        device: device.to_string(),
+        size: width.zip(height),
+        ..Default::default()
+    };
+    let source = drivers::imaging::v4l2::V4l2Source::open(config, clock.clone())
+        .map_err(|e| anyhow!("[imager] device = \"{device}\": {e}"))?;
+    Ok(Box::new(
+        drivers::imaging::FramePipeline::new(source, clock.clone(), capture.clone())
+            .map_err(|e| anyhow!("[imager]: {e}"))?,
+    ))
+}
+
+#[cfg(not(feature = "v4l2"))]
+fn v4l2_imager(
+    device: &str,
+    _width: Option<u32>,
+    _height: Option<u32>,
+    _capture: &drivers::imaging::CaptureConfig,
+    _clock: &WallClock,
+) -> Result<Box<dyn Imager>> {
+    bail!("[imager] kind = \"v4l2\" (device = \"{device}\"): this build has no V4L2 support; build with `--features v4l2` (needs libv4l-dev)")
+}
+
+/// The verdicts of a trial.
+fn verdicts(
+    scenario: &Scenario,
+    served: Option<ServedJudge>,
+    console: &SharedConsole,
+) -> Result<Verdicts> {
+    Ok(match &scenario.judge {
+        JudgeSpec::Served => Verdicts::Served(
+            served.ok_or_else(|| anyhow!("[judge] kind = \"served\": no station connection"))?,
+        ),
+        JudgeSpec::Operator => Verdicts::Operator(console.clone()),
+        JudgeSpec::Record => Verdicts::Record,
+        JudgeSpec::Phantom => bail!("[judge] kind = \"phantom\" needs the in-process twin; on a real arm use served, operator or record"),
+    })
+}
+
+/// Between trials: back the probe off along its axis, move to the start pose lifted by the same
+/// distance at the approach speed, then straight down onto the start pose (which the plan put
+/// `[start] lift_mm` off the skin). Joint moves end exactly on the planned joints.
+fn move_to_start(
+    client: &SharedClient,
+    ctx: &CampaignContext,
+    spec: &RealmanSpec,
+    start_q: &[f64; 6],
+) -> Result<()> {
+    let mut c = client.borrow_mut();
+    let speed = spec.approach_speed_percent;
+    // Generous: the slowest move at 1 % of the joint speed limits across the whole range.
+    const MOVE_TIMEOUT_S: f64 = 120.0;
+    let lift = Translation3::new(0.0, 0.0, -spec.retract_mm * 1e-3);
+    let here = c
+        .read_arm_state()
+        .map_err(|e| anyhow!("reading the arm before moving: {e}"))?;
+    if spec.retract_mm > 0.0 {
+        let back = here.tcp_pose * lift;
+        // The loop ends on a stop; the controller takes the move once the arm is at rest.
+        let mut tries = 0;
+        loop {
+            match c.move_linear(&back, speed) {
+                Ok(_) => break,
+                Err(e) if tries < 30 && e.to_string().contains("braking") => {
+                    tries += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(100));
+                }
+                Err(e) => bail!("backing the probe off by {} mm: {e}", spec.retract_mm),
+            }
+        }
+        c.wait_arrival(MOVE_TIMEOUT_S)
+            .map_err(|e| anyhow!("backing the probe off by {} mm: {e}", spec.retract_mm))?;
+    }
+    let start_pose = ctx.model.fk(start_q, FrameId::Probe);
+    let above = start_pose * lift;
+    let above_q = ctx
+        .model
+        .ik(&above, FrameId::Probe, start_q, &IkOptions::default())
+        .map_err(|e| anyhow!("the pose {} mm above the start: {e}", spec.retract_mm))?
+        .q_rad;
+    for (what, q) in [
+        ("above the start pose", above_q),
+        ("onto the start pose", *start_q),
+    ] {
+        c.move_joints(&q, speed)
+            .and_then(|_| c.wait_arrival(MOVE_TIMEOUT_S))
+            .map_err(|e| anyhow!("moving {what}: {e}"))?;
+    }
+    Ok(())
+}
+
+/// The recorder as the loop's observer (the judge holds it too, to record stops).
+struct SharedRecorder(Rc<RefCell<TrialRecorder>>);
+
+impl EpisodeObserver for SharedRecorder {
+    fn wants_frames(&self) -> bool {
+        true
+    }
+    fn on_tick(&mut self, tick: &TickRecord<'_>) {
+        self.0.borrow_mut().on_tick(tick)
+    }
+    fn on_frame(&mut self, frame: &Frame, goal_index: usize) {
+        self.0.borrow_mut().on_frame(frame, goal_index)
+    }
+    fn on_decision(&mut self, time_s: f64, step: u64, d: &Decision, goal_index: usize) {
+        self.0.borrow_mut().on_decision(time_s, step, d, goal_index)
+    }
+    fn on_safety_event(&mut self, event: &SafetyEvent) {
+        self.0.borrow_mut().on_safety_event(event)
+    }
+}
+
+/// Why a session ends early.
+enum Ending {
+    Partial(String),
+}
+
+/// Runs the session. Bad settings, an unusable session folder, a failed connection and a failed
+/// preflight are errors before anything moves.
+pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionOutcome> {
+    let spec = realman_spec(scenario)?;
+    let ctx = CampaignContext::new(scenario)?;
+    create_session_dir(&opts.session)?;
+    if let Some(src) = &scenario.source {
+        std::fs::copy(src, opts.session.join("scenario.toml"))
+            .with_context(|| format!("copying {} into the session", src.display()))?;
+    }
+    let console = &opts.console;
+    let clock = WallClock::start_now();
+    let started = Instant::now();
+    let mut client = connect(spec, clock.clone())?;
+    let preflight = run_preflight(&mut client, spec, scenario, &ctx);
+    console.borrow_mut().say(&format!(
+        "preflight ({}):\n{}",
+        spec.addr,
+        preflight.table()
+    ));
+    let mut info = DeploymentInfo {
+        driver: "realman".into(),
+        addr: spec.addr.clone(),
+        controller_version: preflight.controller_version.clone(),
+        judge: scenario.judge.label().into(),
+        imager: scenario.imager.label().into(),
+        session: opts.session.display().to_string(),
+        preflight: preflight.clone(),
+        notes: Vec::new(),
+    };
+    let header = ResultsHeader {
+        scenario: scenario.name.clone(),
+        task: scenario.task,
+        seed: opts.seed,
+        scenario_hash: Some(scenario.content_hash()),
+        goal_names: ctx.goal_names.clone(),
+        safety: SafetyParams {
+            force_warn_n: scenario.safety.force_warn_n,
+            force_hard_n: scenario.safety.force_hard_n,
+            detect_within_s: scenario.faults.detect_within_s(),
+        },
+    };
+    let finish = |trials: Vec<TrialRecord>, partial: Option<PartialRun>, info: &DeploymentInfo| {
+        let mut results =
+            header.results(trials, Vec::new(), started.elapsed().as_secs_f64(), partial);
+        results.deployment = Some(info.clone());
+        write_json_atomic(&opts.session.join("results.json"), &results).map(|_| results)
+    };
+    write_json_atomic(&opts.session.join("session.json"), &info)?;
+    if !preflight.passed() {
+        client.close();
+        let failed = preflight.failures().join(", ");
+        info.notes.push(format!("preflight failed: {failed}"));
+        let results = finish(
+            Vec::new(),
+            Some(PartialRun {
+                trials_requested: opts.trials,
+                trials_finished: 0,
+                reason: format!("preflight failed: {failed}"),
+            }),
+            &info,
+        )?;
+        return Ok(SessionOutcome {
+            results,
+            preflight_passed: false,
+        });
+    }
+    let (mut arm, mut ft, mut shared) = client.split();
+    let parts = LoopParts::new(&ctx, scenario);
+    let setup = parts.setup(&ctx, scenario);
+    let mut trials: Vec<TrialRecord> = Vec::new();
+    let mut ending: Option<Ending> = None;
+    crate::interrupt::install();
+    for index in 0..opts.trials {
+        if crate::interrupt::requested() {
+            ending = Some(Ending::Partial(
+                "interrupted by a signal (Ctrl-C or SIGTERM)".into(),
+            ));
+            break;
+        }
+        // The plan: the trial's start pose from the scenario's model of the subject and its
+        // seed, exactly as the twin campaign draws it (the planning twin is never run).
+        let world = build_world(&ctx, scenario, index, opts.seed)?;
+        let start_q = world.twin.borrow().joint_positions();
+        if let Err(e) = move_to_start(&shared, &ctx, spec, &start_q) {
+            let lost = shared.borrow().link_lost().map(str::to_string);
+            let why = format!("trial {index}: {e:#}");
+            console.borrow_mut().say(&why);
+            info.notes.push(why.clone());
+            match lost {
+                Some(_) if spec.on_link_loss == OnLinkLoss::Reconnect => {
+                    match reconnect(spec, scenario, &ctx, &clock, console)? {
+                        Some(c) => {
+                            (arm, ft, shared) = c.split();
+                            continue;
+                        }
+                        None => {}
+                    }
+                }
+                _ => {}
+            }
+            ending = Some(Ending::Partial(why));
+            break;
+        }
+        if spec.between_trials == BetweenTrials::Wait {
+            let answer = console.borrow_mut().ask(&format!(
+                "trial {index} of {}: the probe is at the start pose. Enter starts it, \"abort\" ends the session:",
+                opts.trials
+            ));
+            if matches!(answer.as_deref(), Some("abort") | None) {
+                info.notes
+                    .push(format!("operator ended the session before trial {index}"));
+                ending = Some(Ending::Partial(format!(
+                    "ended by the operator before trial {index}"
+                )));
+                break;
+            }
+        }
+        shared
+            .borrow_mut()
+            .begin_trial()
+            .map_err(|e| anyhow!("trial {index}: re-enabling the arm: {e}"))?;
+        let last_frame: LastFrame = Rc::new(RefCell::new(None));
+        let recorder = Rc::new(RefCell::new(TrialRecorder::create(
+            &opts.session,
+            index,
+            last_frame.clone(),
+        )?));
+        // One station connection per trial carries both served ports (it serves one client).
+        let uses_station =
+            scenario.imager == ImagerSpec::Served || scenario.judge == JudgeSpec::Served;
+        let (served_imager, served_judge) = match uses_station {
+            true => {
+                let (i, j) = station(spec)?.split(clock.clone());
+                (Some(i), Some(j))
+            }
+            false => (None, None),
+        };
+        let mut imager = hardware_imager(scenario, served_imager, &clock)?;
+        let mut judge = SessionJudge::new(
+            verdicts(scenario, served_judge, console)?,
+            recorder.clone(),
+            last_frame,
+            clock.clone(),
+            index,
+            ctx.goal_names.clone(),
+        );
+        let mut policy = build_policy(
+            &scenario.policy,
+            &ctx,
+            None,
+            stream_seed(world.seed, "policy"),
+        )?;
+        let mut loop_clock = clock.clone();
+        let mut observer = SharedRecorder(recorder.clone());
+        let outcome = run_episode(
+            EpisodePorts {
+                arm: &mut arm,
+                ft: &mut ft,
+                clock: &mut loop_clock,
+                imager: imager.as_mut(),
+                policy: policy.as_mut(),
+                judge: &mut judge,
+            },
+            &setup,
+            &mut observer,
+        );
+        drop((observer, judge, imager));
+        let recorder = Rc::try_unwrap(recorder)
+            .map_err(|_| anyhow!("trial {index}: the recorder is still shared"))?
+            .into_inner();
+        let outcome = match outcome {
+            Ok(o) => o,
+            Err(e) => {
+                recorder.abandon(&format!("{e}"));
+                let why = format!("trial {index} could not run: {e}");
+                info.notes.push(why.clone());
+                ending = Some(Ending::Partial(why));
+                break;
+            }
+        };
+        let mut record = TrialRecord::new(
+            index,
+            world.seed,
+            world.subject.clone(),
+            &ctx.goal_names,
+            outcome,
+        );
+        record.start = Some(world.start.clone());
+        record.sim_time_s = record.outcome.end_time_s;
+        recorder.finish(&record)?;
+        console
+            .borrow_mut()
+            .say(&trial_line(&record, &ctx.goal_names));
+        let end = record.outcome.end.clone();
+        trials.push(record);
+        let _ = finish(trials.clone(), None, &info)?;
+        // What comes next.
+        let lost = shared.borrow().link_lost().map(str::to_string);
+        if let Some(detail) = lost {
+            let why = format!(
+                "trial {index}: link to the controller lost ({detail}); the loop stopped and the controller holds its last target"
+            );
+            console.borrow_mut().say(&why);
+            info.notes.push(why.clone());
+            if spec.on_link_loss == OnLinkLoss::Reconnect && index + 1 < opts.trials {
+                if let Some(c) = reconnect(spec, scenario, &ctx, &clock, console)? {
+                    (arm, ft, shared) = c.split();
+                    continue;
+                }
+            }
+            ending = Some(Ending::Partial(why));
+            break;
+        }
+        if let EndReason::SafetyStop { rule } = &end {
+            let why = format!("trial {index} ended on a safety stop ({rule}); the arm is stopped");
+            console.borrow_mut().say(&why);
+            info.notes.push(why.clone());
+            let go_on = match spec.after_safety_stop {
+                AfterSafetyStop::Continue => true,
+                AfterSafetyStop::Abort => false,
+                AfterSafetyStop::Wait => loop {
+                    match console
+                        .borrow_mut()
+                        .ask("  type \"resume\" to go on with the next trial, \"abort\" to end:")
+                        .as_deref()
+                    {
+                        Some("resume") => break true,
+                        Some("abort") | None => break false,
+                        Some(_) => {}
+                    }
+                },
+            };
+            if !go_on {
+                ending = Some(Ending::Partial(format!("{why}; session ended")));
+                break;
+            }
+        }
+    }
+    shared.borrow_mut().end_streaming();
+    let partial = ending.map(|Ending::Partial(reason)| PartialRun {
+        trials_requested: opts.trials,
+        trials_finished: trials.len() as u32,
+        reason,
+    });
+    let results = finish(trials, partial, &info)?;
+    Ok(SessionOutcome {
+        results,
+        preflight_passed: true,
+    })
+}
+
+/// Connects again after a lost link; preflight runs again, and a failure ends the session.
+fn reconnect(
+    spec: &RealmanSpec,
+    scenario: &Scenario,
+    ctx: &CampaignContext,
+    clock: &WallClock,
+    console: &SharedConsole,
+) -> Result<Option<RealmanClient>> {
+    console
+        .borrow_mut()
+        .say("reconnecting (on_link_loss = \"reconnect\")");
+    let mut client = match connect(spec, clock.clone()) {
+        Ok(c) => c,
+        Err(e) => {
+            console
+                .borrow_mut()
+                .say(&format!("reconnect failed: {e:#}"));
+            return Ok(None);
+        }
+    };
+    let report = run_preflight(&mut client, spec, scenario, ctx);
+    console.borrow_mut().say(&format!(
+        "preflight after reconnecting:\n{}",
+        report.table()
+    ));
+    Ok(report.passed().then_some(client))
+}
+
+/// One line per finished trial, for the operator.
+fn trial_line(r: &TrialRecord, goal_names: &[String]) -> String {
+    let reached = r.goals.iter().filter(|g| g.reached).count();
+    format!(
+        "trial {}: {reached}/{} goals ({}), {:?}, max force {:.2} N, {:.1} s",
+        r.trial,
+        goal_names.len(),
+        r.goals
+            .iter()
+            .map(|g| if g.reached { "+" } else { "-" })
+            .collect::<String>(),
+        r.outcome.end,
+        r.outcome.forces.max_force_n,
+        r.outcome.end_time_s
+    )
+}

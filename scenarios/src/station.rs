@@ -150,8 +150,8 @@ pub struct ScenarioServeOptions {
 }
 
 /// The served twin of a deployment scenario: its first subject's phantom placed by
-/// `[placement]`, with tissue contact, the arm at the neck home pose (or, where that touches
-/// the skin, at trial 0's start pose), the probe as the controller's tool; and the station's
+/// `[placement]`, with tissue contact, the arm at the neck home pose in free air, the probe as
+/// the controller's tool; and the station's
 /// service for frames and verdicts. The backend must be served on this thread (the twin is not
 /// `Send`); the service may go to any thread.
 pub fn scenario_backend(
@@ -162,28 +162,35 @@ pub fn scenario_backend(
     Box<dyn drivers::station::StationService>,
 )> {
     let ctx = crate::trial::CampaignContext::new(scenario)?;
-    let world = crate::trial::build_world(&ctx, scenario, 0, scenario.seed)
+    // Trial 0's patient, without its start pose: a served twin must stand up even where the
+    // scenario's start poses are out of reach (preflight is there to say so).
+    let world = crate::trial::build_unplaced(&ctx, scenario, 0, scenario.seed)
         .context("building the served twin")?;
-    {
-        let mut twin = world.twin.borrow_mut();
-        let start = twin.joint_positions();
-        let home = robot_models::RM65B_NECK_HOME_DEG.map(f64::to_radians);
-        twin.set_joint_positions(&home)
-            .context("placing the twin at its home pose")?;
-        if twin.last_contact().wrench_on_probe_base.force_n.norm() > 1e-6 {
-            twin.set_joint_positions(&start)
-                .context("placing the twin at trial 0's start pose")?;
-        }
+    let mut twin = world.twin;
+    let home = robot_models::RM65B_NECK_HOME_DEG.map(f64::to_radians);
+    twin.set_joint_positions(&home)
+        .context("placing the twin at its home pose")?;
+    if twin.last_contact().wrench_on_probe_base.force_n.norm() > 1e-6 {
+        anyhow::bail!(
+            "the served twin: the probe touches the skin at the neck home pose; move [placement] away from the arm"
+        );
     }
+    let twin = sim::share(twin);
     let imager = sim::BModeImager::new(
-        world.twin.clone(),
+        twin.clone(),
         world.phantom.clone(),
         phantoms::render::ProbeConfig::default(),
         world.base_from_phantom,
     )
     .map_err(|e| anyhow::anyhow!("the served scanner: {e}"))?;
-    let judge = ctx.judge(&world);
-    let mut backend = twin_port_backend(&world.twin, ctx.model.clone());
+    let judge = sim::PhantomJudge::new(
+        twin.clone(),
+        world.phantom.clone(),
+        world.task,
+        ctx.tolerances.clone(),
+        world.base_from_phantom,
+    );
+    let mut backend = twin_port_backend(&twin, ctx.model.clone());
     if let Some(kg) = options.payload_kg {
         backend.set_payload_kg(kg);
     }

@@ -344,13 +344,26 @@ pub struct TrialWorld {
     pub faults: faults::TrialFaults,
 }
 
-/// Builds trial `index` of `scenario` with campaign seed `campaign_seed`.
-pub fn build_world(
+/// The parts of trial `index` before the arm is placed: its subject's phantom (with the
+/// trial's motion), its faults, and the twin with the phantom's tissue contact under
+/// `[placement]` (the arm wherever [`Twin::new`] puts it).
+pub struct UnplacedWorld {
+    pub seed: u64,
+    pub subject: String,
+    pub phantom: Arc<Phantom>,
+    pub task: Task,
+    pub base_from_phantom: Isometry3<f64>,
+    pub twin: Twin,
+    pub faults: faults::TrialFaults,
+}
+
+/// Builds trial `index`'s phantom and twin, without a start pose (see [`build_world`]).
+pub fn build_unplaced(
     ctx: &CampaignContext,
     scenario: &Scenario,
     index: u32,
     campaign_seed: u64,
-) -> Result<TrialWorld> {
+) -> Result<UnplacedWorld> {
     let seed = trial_seed(campaign_seed, u64::from(index));
     let k = index as usize % ctx.subjects.len();
     let subject = &ctx.subjects[k];
@@ -377,8 +390,35 @@ pub fn build_world(
         Physics::Rapier => sim::PhysicsEngine::Rapier,
         Physics::Mujoco => sim::PhysicsEngine::Mujoco,
     };
-    let mut twin = Twin::new(ctx.model.clone(), twin_config, Box::new(contact), seed)
+    let twin = Twin::new(ctx.model.clone(), twin_config, Box::new(contact), seed)
         .map_err(|e| anyhow!("[twin]: {e}"))?;
+    Ok(UnplacedWorld {
+        seed,
+        subject: subject.name.clone(),
+        phantom,
+        task,
+        base_from_phantom,
+        twin,
+        faults,
+    })
+}
+
+/// Builds trial `index` of `scenario` with campaign seed `campaign_seed`.
+pub fn build_world(
+    ctx: &CampaignContext,
+    scenario: &Scenario,
+    index: u32,
+    campaign_seed: u64,
+) -> Result<TrialWorld> {
+    let UnplacedWorld {
+        seed,
+        subject,
+        phantom,
+        task,
+        base_from_phantom,
+        mut twin,
+        faults,
+    } = build_unplaced(ctx, scenario, index, campaign_seed)?;
     let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, "start_pose"));
     let home = RM65B_NECK_HOME_DEG.map(f64::to_radians);
     // A wide [start] spread can draw poses the arm cannot reach, or reach only touching the
@@ -420,7 +460,7 @@ pub fn build_world(
         index,
         seed,
         start,
-        subject: subject.name.clone(),
+        subject,
         phantom,
         task,
         base_from_phantom,

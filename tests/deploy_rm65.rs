@@ -1,0 +1,406 @@
+//! Acceptance of deployment on the real arm, against the twin served by `sonotwin serve-rm65
+//! --scenario` on loopback (its station serves the scanner's frames and the twin's verdicts):
+//! `sonotwin run scenarios/carotid_rm65.toml` runs preflight, then its trials through the
+//! RealMan driver, one at a time in real time, recording the session.
+//!
+//! Stated tolerance against the direct twin (`--on-twin`: the same trials and seeds in
+//! process): the same goals reached in every trial, and each goal's arrival step within 10 % or
+//! 30 steps (1 s at the 30 Hz decision rate) of the direct run's. The driver run is paced by the
+//! wall clock, streams at 10 ms and quantises to the protocol's 0.001 units, so the two are not
+//! bit-identical.
+//!
+//! These tests run the loop in real time, so they run one at a time (a second real-time loop
+//! on the same two cores would make both late).
+
+mod cli_support;
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use cli_support::{sonotwin, text};
+use serde_json::Value;
+
+static REAL_TIME: Mutex<()> = Mutex::new(());
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn scenario() -> String {
+    repo()
+        .join("scenarios/carotid_rm65.toml")
+        .display()
+        .to_string()
+}
+
+/// A running `serve-rm65 --scenario`: the controller's and the station's addresses.
+struct Served {
+    child: Child,
+    addr: String,
+    station: String,
+}
+
+impl Served {
+    fn start(scenario: &str, extra: &[&str], report: &Path) -> Served {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_sonotwin"))
+            .args([
+                "serve-rm65",
+                "--scenario",
+                scenario,
+                "--addr",
+                "127.0.0.1:0",
+            ])
+            .arg("--report")
+            .arg(report)
+            .args(extra)
+            .env_remove("RUST_LOG")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("sonotwin runs");
+        let mut lines = BufReader::new(child.stdout.take().expect("stdout")).lines();
+        let mut next = |prefix: &str| {
+            let line = lines
+                .next()
+                .expect("serve-rm65 prints its addresses")
+                .expect("stdout");
+            line.strip_prefix(prefix)
+                .unwrap_or_else(|| panic!("unexpected line {line:?}"))
+                .to_string()
+        };
+        let addr = next("serve-rm65: listening on ");
+        let station = next("serve-rm65: station on ");
+        Served {
+            child,
+            addr,
+            station,
+        }
+    }
+
+    fn args(&self) -> [String; 4] {
+        [
+            "--arm-addr".into(),
+            self.addr.clone(),
+            "--station".into(),
+            self.station.clone(),
+        ]
+    }
+
+    /// SIGTERM, and the report it writes on the way out.
+    fn stop(mut self, report: &Path) -> Value {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let t = Instant::now();
+        while self.child.try_wait().expect("wait").is_none() {
+            assert!(
+                t.elapsed() < Duration::from_secs(30),
+                "serve-rm65 did not stop"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        read_json(report)
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn read_json(path: &Path) -> Value {
+    let s = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&s).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+fn run(args: &[String]) -> std::process::Output {
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    sonotwin(&args)
+}
+
+/// `(reached, step)` of every goal of every trial.
+fn verdicts(results: &Value) -> Vec<Vec<(bool, Option<u64>)>> {
+    results["trials"]
+        .as_array()
+        .expect("trials")
+        .iter()
+        .map(|t| {
+            t["goals"]
+                .as_array()
+                .expect("goals")
+                .iter()
+                .map(|g| (g["reached"].as_bool().expect("reached"), g["step"].as_u64()))
+                .collect()
+        })
+        .collect()
+}
+
+fn lines(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+#[test]
+fn a_session_through_the_served_twin_matches_the_direct_twin() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let served = Served::start(&scenario(), &[], &dir.path().join("serve.json"));
+    let session = dir.path().join("session");
+    let out = dir.path().join("deployed.json");
+    let mut args: Vec<String> = vec!["run".into(), scenario()];
+    args.extend(served.args());
+    args.extend([
+        "--session".into(),
+        session.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+        "--no-store".into(),
+    ]);
+    let o = run(&args);
+    let (stdout, stderr) = (text(&o.stdout), text(&o.stderr));
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    // Preflight ran first and passed, every row.
+    assert!(
+        stderr.contains("link timing") && !stderr.contains("FAIL"),
+        "{stderr}"
+    );
+    // The success table, marked with its judge, and the results JSON.
+    assert!(stdout.contains("Goal 2 (longitudinal)"), "{stdout}");
+    assert!(
+        stdout.contains("goals judged by: the served twin"),
+        "{stdout}"
+    );
+    let deployed = read_json(&out);
+    assert_eq!(deployed["trials"].as_array().unwrap().len(), 2);
+    assert!(deployed["partial"].is_null(), "{}", deployed["partial"]);
+    let d = &deployed["deployment"];
+    assert_eq!(d["controller_version"], "RM65-B");
+    assert_eq!(d["judge"], "served");
+    assert!(d["preflight"]["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|r| r["passed"] == true));
+    assert_eq!(
+        deployed["scenario_hash"].as_str().map(str::len),
+        Some(64),
+        "{}",
+        deployed["scenario_hash"]
+    );
+    // The recorded session: results, every trial's log, frames, stops and record.
+    assert_eq!(read_json(&session.join("results.json")), deployed);
+    for t in 0..2 {
+        let trial = session.join(format!("trial-{t:03}"));
+        let log = lines(&trial.join("log.jsonl"));
+        let ticks = log.iter().filter(|l| l["kind"] == "tick").count();
+        let decisions = log.iter().filter(|l| l["kind"] == "decision").count();
+        assert!(
+            ticks > 1000 && decisions > 100,
+            "{ticks} ticks, {decisions} decisions"
+        );
+        let frames = std::fs::read_to_string(trial.join("clip/frames.csv")).unwrap();
+        assert!(
+            frames.lines().count() > 100,
+            "{} frame rows",
+            frames.lines().count()
+        );
+        let stops = lines(&trial.join("stops.jsonl"));
+        assert!(stops.iter().all(|s| s["judge"] == "served"));
+        let shown = stops[0]["frame"].as_str().expect("a stop frame");
+        assert!(session.join(shown).is_file(), "{shown}");
+        assert!(trial.join("trial.json").is_file());
+    }
+    served.stop(&dir.path().join("serve.json"));
+
+    // The same trials on the twin in process.
+    let direct_out = dir.path().join("direct.json");
+    let o = run(&[
+        "run".into(),
+        scenario(),
+        "--on-twin".into(),
+        "--quiet".into(),
+        "--out".into(),
+        direct_out.display().to_string(),
+        "--no-store".into(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let direct = read_json(&direct_out);
+    let (a, b) = (verdicts(&deployed), verdicts(&direct));
+    assert!(
+        b.iter().flatten().any(|(reached, _)| *reached),
+        "the direct run must reach goals for the comparison to mean anything: {b:?}"
+    );
+    for (t, (ga, gb)) in a.iter().zip(&b).enumerate() {
+        for (k, ((ra, sa), (rb, sb))) in ga.iter().zip(gb).enumerate() {
+            assert_eq!(ra, rb, "trial {t} goal {k}: deployed {a:?} vs direct {b:?}");
+            if let (Some(sa), Some(sb)) = (sa, sb) {
+                let tol = (*sb as f64 * 0.1).max(30.0);
+                assert!(
+                    (*sa as f64 - *sb as f64).abs() <= tol,
+                    "trial {t} goal {k}: step {sa} vs {sb} (tolerance {tol})"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_link_cut_mid_trial_ends_the_session_safely_and_keeps_what_was_recorded() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("serve.json");
+    // Preflight takes ~2.5 s and the move to the start ~9 s; the first trial ~20 s after that.
+    let served = Served::start(&scenario(), &["--disconnect-after-s", "22"], &report);
+    let session = dir.path().join("session");
+    let mut args: Vec<String> = vec!["run".into(), scenario()];
+    args.extend(served.args());
+    args.extend([
+        "--session".into(),
+        session.display().to_string(),
+        "--no-store".into(),
+    ]);
+    let started = Instant::now();
+    let o = run(&args);
+    let (stdout, stderr) = (text(&o.stdout), text(&o.stderr));
+    // on_link_loss = "abort": the session ends, non-zero, with the fault named.
+    assert!(!o.status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("link to the controller lost"),
+        "the message names the fault:\n{stderr}"
+    );
+    assert!(
+        started.elapsed() < Duration::from_secs(40),
+        "it stopped at the cut"
+    );
+    let results = read_json(&session.join("results.json"));
+    let partial = &results["partial"];
+    assert!(
+        partial["reason"]
+            .as_str()
+            .unwrap()
+            .contains("link to the controller lost"),
+        "{partial}"
+    );
+    assert_eq!(partial["trials_finished"], 1, "{partial}");
+    // The trial cut short is recorded, ended by the lost arm, with nothing before the cut lost:
+    // the log runs to within a second (the flush period) of the loop's end.
+    let trial = &results["trials"][0];
+    let end = trial["outcome"]["end"].to_string();
+    assert!(end.contains("arm") || end.contains("Safety"), "{end}");
+    let end_s = trial["outcome"]["end_time_s"].as_f64().unwrap();
+    assert!(end_s > 2.0, "the cut came mid-trial: {end_s} s");
+    let log = lines(&session.join("trial-000/log.jsonl"));
+    let ticks: Vec<f64> = log
+        .iter()
+        .filter(|l| l["kind"] == "tick")
+        .filter_map(|l| l["t"].as_f64())
+        .collect();
+    let (first, last) = (ticks[0], *ticks.last().unwrap());
+    assert!(
+        last - first >= end_s - 1.0,
+        "log spans {:.2} s of a {end_s:.2} s trial",
+        last - first
+    );
+    assert!(
+        !session.join("trial-001").exists(),
+        "no trial after the cut"
+    );
+    // The arm is left in a safe state: the controller holds the last target, the force on the
+    // sensor (probe weight and contact) below the warn level plus the weight.
+    let served_report = served.stop(&report);
+    let f = served_report["final_force_n"]
+        .as_array()
+        .expect("final force")
+        .iter()
+        .take(3)
+        .map(|v| v.as_f64().unwrap().powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(f < 8.0 + 4.0, "{f} N on the sensor after the cut");
+}
+
+/// Preflight against a served twin set up wrong: the failing row is named, and `run` refuses
+/// to move.
+#[test]
+fn preflight_fails_naming_the_row_on_a_wrong_payload_an_unreachable_placement_and_a_jittery_link() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    // A placement 1.5 m from the base: out of the RM65-B's 0.61 m reach.
+    let far = dir.path().join("far.toml");
+    let text_in = std::fs::read_to_string(scenario()).unwrap();
+    std::fs::write(
+        &far,
+        format!("{text_in}\n[placement]\norigin_m = [1.5, -0.08, 0.07]\n"),
+    )
+    .unwrap();
+    let far = far.display().to_string();
+    let cases: [(&str, &[&str], &str, &str); 3] = [
+        ("payload", &["--payload-kg", "0.9"], "payload", "0.900 kg"),
+        ("placement", &[], "reach", "unreachable"),
+        (
+            "jitter",
+            &[
+                "--latency-ms",
+                "20",
+                "--jitter-ms",
+                "15",
+                "--fault-seed",
+                "7",
+            ],
+            "link timing",
+            "round trip",
+        ),
+    ];
+    for (case, flags, row, measured) in cases {
+        let file = if case == "placement" {
+            far.clone()
+        } else {
+            scenario()
+        };
+        let served = Served::start(&file, flags, &dir.path().join(format!("{case}.json")));
+        let mut args: Vec<String> = vec!["preflight".into(), "--scenario".into(), file.clone()];
+        args.extend(served.args());
+        let o = run(&args);
+        let (stdout, stderr) = (text(&o.stdout), text(&o.stderr));
+        assert!(!o.status.success(), "{case}: preflight passed:\n{stdout}");
+        let failed: Vec<&str> = stdout.lines().filter(|l| l.contains("FAIL")).collect();
+        assert_eq!(failed.len(), 1, "{case}: exactly one row fails:\n{stdout}");
+        assert!(
+            failed[0].starts_with(row) && failed[0].contains(measured),
+            "{case}: {failed:?}"
+        );
+        assert!(
+            stderr.contains(&format!("preflight failed: {row}")),
+            "{case}: {stderr}"
+        );
+        if case == "payload" {
+            // `run` runs preflight first and refuses to start: no trial is recorded.
+            let session = dir.path().join("refused");
+            let mut args: Vec<String> = vec!["run".into(), file.clone()];
+            args.extend(served.args());
+            args.extend([
+                "--session".into(),
+                session.display().to_string(),
+                "--no-store".into(),
+            ]);
+            let o = run(&args);
+            assert!(!o.status.success());
+            assert!(
+                text(&o.stderr).contains("preflight failed (payload); nothing moved"),
+                "{}",
+                text(&o.stderr)
+            );
+            assert!(!session.join("trial-000").exists());
+            let r = read_json(&session.join("results.json"));
+            assert_eq!(r["trials"].as_array().unwrap().len(), 0);
+        }
+    }
+}

@@ -13,6 +13,7 @@
 //! on the same two cores would make both late).
 
 mod cli_support;
+mod interop_support;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -118,6 +119,28 @@ fn read_json(path: &Path) -> Value {
     serde_json::from_str(&s).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
+/// Validates a results file against `schema/results-v1.json` with the field's `jsonschema`.
+fn matches_the_schema(results: &Path) {
+    let Some(python) = interop_support::python(&["jsonschema"]) else {
+        return;
+    };
+    let o = Command::new(python)
+        .args([
+            "-c",
+            "import json, sys, jsonschema; jsonschema.validate(json.load(open(sys.argv[2])), json.load(open(sys.argv[1])))",
+        ])
+        .arg(repo().join("schema/results-v1.json"))
+        .arg(results)
+        .output()
+        .expect("python runs");
+    assert!(
+        o.status.success(),
+        "{}: {}",
+        results.display(),
+        text(&o.stderr)
+    );
+}
+
 fn run(args: &[String]) -> std::process::Output {
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     sonotwin(&args)
@@ -195,6 +218,8 @@ fn a_session_through_the_served_twin_matches_the_direct_twin() {
         "{}",
         deployed["scenario_hash"]
     );
+    // The results file, deployment included, is what the schema says.
+    matches_the_schema(&out);
     // The recorded session: results, every trial's log, frames, stops and record.
     assert_eq!(read_json(&session.join("results.json")), deployed);
     for t in 0..2 {
@@ -403,4 +428,142 @@ fn preflight_fails_naming_the_row_on_a_wrong_payload_an_unreachable_placement_an
             assert_eq!(r["trials"].as_array().unwrap().len(), 0);
         }
     }
+}
+
+/// `sonotwin ARGS` with `stdin` typed in.
+fn run_typing(args: &[String], stdin: &str) -> std::process::Output {
+    use std::io::Write;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sonotwin"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("sonotwin runs");
+    child
+        .stdin
+        .take()
+        .expect("stdin")
+        .write_all(stdin.as_bytes())
+        .expect("typing");
+    child.wait_with_output().expect("sonotwin ends")
+}
+
+/// A random policy that stops often, judged by `judge`: one short trial.
+fn judged_scenario(dir: &Path, judge: &str) -> String {
+    let path = dir.join(format!("{judge}.toml"));
+    std::fs::write(
+        &path,
+        format!(
+            "name = \"carotid_{judge}\"\ntask = \"carotid\"\ntrials = 1\nseed = 11\nsubjects = [\"s04\"]\n\
+             [arm]\ndriver = \"realman\"\naddr = \"127.0.0.1:1\"\nstation = \"127.0.0.1:1\"\n\
+             approach_speed_percent = 30\nbetween_trials = \"continue\"\n\
+             [imager]\nkind = \"served\"\n[judge]\nkind = \"{judge}\"\n\
+             [policy]\nkind = \"random\"\nstop_probability = 0.2\n\
+             [episode]\nmax_time_s = 10.0\n"
+        ),
+    )
+    .unwrap();
+    path.display().to_string()
+}
+
+#[test]
+fn the_operator_judges_at_the_terminal_and_a_recorded_session_is_labelled_afterwards() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let operator = judged_scenario(dir.path(), "operator");
+    let served = Served::start(&operator, &[], &dir.path().join("serve.json"));
+    // The operator rejects the first stop: a premature stop ends the trial, nothing reached.
+    let session = dir.path().join("operator-session");
+    let mut args: Vec<String> = vec!["run".into(), operator];
+    args.extend(served.args());
+    args.extend([
+        "--session".into(),
+        session.display().to_string(),
+        "--no-store".into(),
+    ]);
+    let o = run_typing(&args, "maybe\nn\n");
+    let (stdout, stderr) = (text(&o.stdout), text(&o.stderr));
+    assert!(o.status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("is the goal plane in view? [y/n]"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("\"maybe\": answer y or n"), "{stderr}");
+    assert!(
+        stdout.contains("goals judged by: the operator at each stop"),
+        "{stdout}"
+    );
+    let stops = lines(&session.join("trial-000/stops.jsonl"));
+    assert_eq!(stops.len(), 1, "{stops:?}");
+    assert_eq!(
+        (&stops[0]["judge"], &stops[0]["reached"]),
+        (&"operator".into(), &false.into())
+    );
+    let shown = session.join(stops[0]["frame"].as_str().expect("the frame shown"));
+    assert!(shown.is_file(), "{}", shown.display());
+    let r = read_json(&session.join("results.json"));
+    assert!(r["trials"][0]["goals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|g| g["reached"] == false));
+    // A verdict without a distance (null) still reads back and validates.
+    matches_the_schema(&session.join("results.json"));
+
+    // Recorded: every stop accepted (two stops finish the carotid protocol), labelled later.
+    let record = judged_scenario(dir.path(), "record");
+    let session = dir.path().join("record-session");
+    let mut args: Vec<String> = vec!["run".into(), record];
+    args.extend(served.args());
+    args.extend([
+        "--session".into(),
+        session.display().to_string(),
+        "--no-store".into(),
+    ]);
+    let o = run(&args);
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        text(&o.stdout),
+        text(&o.stderr)
+    );
+    let r = read_json(&session.join("results.json"));
+    assert_eq!(r["deployment"]["judge"], "record");
+    assert!(r["trials"][0]["goals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|g| g["reached"] == true));
+    assert_eq!(lines(&session.join("trial-000/stops.jsonl")).len(), 2);
+    // The labeller confirms goal 1 and rejects goal 2.
+    let o = run_typing(&["label".into(), session.display().to_string()], "y\nn\n");
+    let stdout = text(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", text(&o.stderr));
+    assert!(
+        stdout.contains("goals judged by: operator (labelled)"),
+        "{stdout}"
+    );
+    let labelled = read_json(&session.join("results-labelled.json"));
+    let rates: Vec<f64> = labelled["goals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g["success_rate"].as_f64().unwrap())
+        .collect();
+    assert_eq!(rates, vec![1.0, 0.0]);
+    assert_eq!(
+        read_json(&session.join("labels.json"))
+            .as_array()
+            .unwrap()
+            .len(),
+        2
+    );
+    matches_the_schema(&session.join("results-labelled.json"));
+    // Input that ends before every stop is labelled writes nothing new.
+    std::fs::remove_file(session.join("labels.json")).unwrap();
+    let o = run_typing(&["label".into(), session.display().to_string()], "y\n");
+    assert!(!o.status.success());
+    assert!(!session.join("labels.json").exists());
 }

@@ -23,7 +23,9 @@ pub struct GoalArrival {
     pub step: u64,
     /// Seconds since the policy started.
     pub time_s: f64,
-    /// The judge's distance at the stop (<= 1 within tolerance).
+    /// The judge's distance at the stop (<= 1 within tolerance); NaN (`null` in JSON) where the
+    /// judge measures none (an operator, a recorded stop).
+    #[serde(deserialize_with = "crate::nan_as_null::deserialize")]
     pub distance: f64,
 }
 

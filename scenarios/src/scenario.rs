@@ -128,7 +128,7 @@ pub enum ArmSpec {
     Twin,
     /// A RealMan controller (or `sonotwin serve-rm65`) over JSON/TCP, one trial at a time in
     /// real time (`crate::deploy`).
-    Realman(crate::deploy::RealmanSpec),
+    Realman(Box<crate::deploy::RealmanSpec>),
 }
 
 /// The policy.
@@ -785,9 +785,7 @@ mod tests {
 
     #[test]
     fn policy_and_arm_variants_parse() {
-        let text = format!(
-            "{MINIMAL}[policy]\nkind = \"adversarial\"\nadversary = \"push_in\"\n[arm]\ndriver = \"realman\"\naddr = \"127.0.0.1:8080\"\n"
-        );
+        let text = format!("{MINIMAL}[policy]\nkind = \"adversarial\"\nadversary = \"push_in\"\n");
         let s = Scenario::parse(&text).expect("parse");
         assert_eq!(
             s.policy,
@@ -795,12 +793,51 @@ mod tests {
                 adversary: Adversary::PushIn
             }
         );
-        assert_eq!(
-            s.arm,
-            ArmSpec::Realman {
-                addr: "127.0.0.1:8080".into()
-            }
+        assert_eq!(s.arm, ArmSpec::Twin);
+        // A deployment: the driver's settings, hardware images and a judge that is not the
+        // phantom; every omitted setting takes its default.
+        let text = format!(
+            "{MINIMAL}[policy]\nkind = \"random\"\n[arm]\ndriver = \"realman\"\naddr = \"10.0.0.5:8080\"\nwatchdog_ms = 80\n[arm.preflight]\ntare_max_n = 2.0\n[imager]\nkind = \"replay\"\nclip = \"clip\"\n[judge]\nkind = \"operator\"\n"
         );
+        let s = Scenario::parse(&text).expect("parse");
+        let ArmSpec::Realman(spec) = &s.arm else {
+            panic!("{:?}", s.arm)
+        };
+        assert_eq!(spec.addr, "10.0.0.5:8080");
+        assert_eq!(spec.watchdog_ms, 80.0);
+        assert_eq!(spec.preflight.tare_max_n, 2.0);
+        assert_eq!(spec.stream_period_ms, 10.0);
+        assert_eq!(
+            spec.between_trials,
+            crate::deploy::config::BetweenTrials::Wait
+        );
+        assert_eq!(s.judge, crate::deploy::JudgeSpec::Operator);
+        let driver = spec.driver_config();
+        assert_eq!(driver.watchdog_s, Some(0.08));
+        assert!(driver.validate().is_ok());
+    }
+
+    #[test]
+    fn deployment_settings_that_do_not_fit_are_refused_naming_the_field() {
+        let arm = "[arm]\ndriver = \"realman\"\naddr = \"127.0.0.1:8080\"\n";
+        let ok_rest = "[imager]\nkind = \"replay\"\nclip = \"c\"\n[judge]\nkind = \"record\"\n[policy]\nkind = \"random\"\n";
+        let cases = [
+            (format!("{arm}speed = 3\n{ok_rest}"), "speed"),
+            (format!("{arm}approach_speed_percent = 90\n{ok_rest}"), "arm.approach_speed_percent = 90"),
+            (format!("{arm}watchdog_ms = 5\n{ok_rest}"), "arm.watchdog_ms = 5"),
+            (format!("{arm}[arm.preflight]\ntiming_s = 0\n{ok_rest}"), "arm.preflight.timing_s"),
+            (format!("{arm}[imager]\nkind = \"bmode\"\n[judge]\nkind = \"record\"\n"), "needs the in-process twin"),
+            (format!("{arm}[imager]\nkind = \"replay\"\nclip = \"c\"\n"), "the phantom cannot judge"),
+            (format!("{arm}[imager]\nkind = \"served\"\n[judge]\nkind = \"served\"\n"), "arm.station"),
+            (format!("{arm}station = \"127.0.0.1:1\"\n[imager]\nkind = \"served\"\n[judge]\nkind = \"operator\"\n[policy]\nkind = \"expert\"\n"), "reads the phantom's ground truth"),
+            ("[imager]\nkind = \"served\"\n".to_string(), "needs [arm] driver = \"realman\""),
+            ("[judge]\nkind = \"operator\"\n".to_string(), "needs [arm] driver = \"realman\""),
+        ];
+        for (tail, want) in cases {
+            let text = format!("{MINIMAL}{tail}");
+            let e = format!("{:#}", Scenario::parse(&text).expect_err(&text));
+            assert!(e.contains(want), "{text}\n-> {e}");
+        }
     }
 
     #[test]

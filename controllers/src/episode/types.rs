@@ -137,9 +137,18 @@ pub enum EndReason {
     Completed,
     StepBudget,
     TimeBudget,
-    PrematureStop { goal_index: usize, distance: f64 },
-    SafetyStop { rule: String },
-    PortFailure { detail: String },
+    PrematureStop {
+        goal_index: usize,
+        /// NaN (`null` in JSON) where the judge measures no distance (an operator).
+        #[serde(deserialize_with = "crate::nan_as_null::deserialize")]
+        distance: f64,
+    },
+    SafetyStop {
+        rule: String,
+    },
+    PortFailure {
+        detail: String,
+    },
 }
 
 /// Contact-force statistics of one trial (normal force = along the probe beam).

@@ -107,7 +107,7 @@ fn station(spec: &RealmanSpec) -> Result<StationClient> {
 fn hardware_imager(
     scenario: &Scenario,
     served: Option<ServedImager<WallClock>>,
-    clock: &WallClock,
+    clock: WallClock,
 ) -> Result<Box<dyn Imager>> {
     Ok(match &scenario.imager {
         ImagerSpec::Served => Box::new(
@@ -116,7 +116,7 @@ fn hardware_imager(
         ImagerSpec::Replay { clip, capture } => {
             let dir = scenario.base_dir.join(clip);
             Box::new(
-                drivers::imaging::replay_imager(&dir, clock.clone(), capture.clone())
+                drivers::imaging::replay_imager(&dir, clock, capture.clone())
                     .map_err(|e| anyhow!("[imager] clip = {}: {e}", dir.display()))?,
             )
         }
@@ -139,17 +139,17 @@ fn v4l2_imager(
     width: Option<u32>,
     height: Option<u32>,
     capture: &drivers::imaging::CaptureConfig,
-    clock: &WallClock,
+    clock: WallClock,
 ) -> Result<Box<dyn Imager>> {
     let config = drivers::imaging::v4l2::V4l2Config {
         device: device.to_string(),
         size: width.zip(height),
         ..Default::default()
     };
-    let source = drivers::imaging::v4l2::V4l2Source::open(config, clock.clone())
+    let source = drivers::imaging::v4l2::V4l2Source::open(config, clock)
         .map_err(|e| anyhow!("[imager] device = \"{device}\": {e}"))?;
     Ok(Box::new(
-        drivers::imaging::FramePipeline::new(source, clock.clone(), capture.clone())
+        drivers::imaging::FramePipeline::new(source, clock, capture.clone())
             .map_err(|e| anyhow!("[imager]: {e}"))?,
     ))
 }
@@ -160,7 +160,7 @@ fn v4l2_imager(
     _width: Option<u32>,
     _height: Option<u32>,
     _capture: &drivers::imaging::CaptureConfig,
-    _clock: &WallClock,
+    _clock: WallClock,
 ) -> Result<Box<dyn Imager>> {
     bail!("[imager] kind = \"v4l2\" (device = \"{device}\"): this build has no V4L2 support; build with `--features v4l2` (needs libv4l-dev)")
 }
@@ -272,7 +272,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionO
     let console = &opts.console;
     let clock = WallClock::start_now();
     let started = Instant::now();
-    let mut client = connect(spec, clock.clone())?;
+    let mut client = connect(spec, clock)?;
     let preflight = run_preflight(&mut client, spec, scenario, &ctx);
     console.borrow_mut().say(&format!(
         "preflight ({}):\n{}",
@@ -350,12 +350,9 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionO
             info.notes.push(why.clone());
             match lost {
                 Some(_) if spec.on_link_loss == OnLinkLoss::Reconnect => {
-                    match reconnect(spec, scenario, &ctx, &clock, console)? {
-                        Some(c) => {
-                            (arm, ft, shared) = c.split();
-                            continue;
-                        }
-                        None => {}
+                    if let Some(c) = reconnect(spec, scenario, &ctx, clock, console)? {
+                        (arm, ft, shared) = c.split();
+                        continue;
                     }
                 }
                 _ => {}
@@ -392,17 +389,17 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionO
             scenario.imager == ImagerSpec::Served || scenario.judge == JudgeSpec::Served;
         let (served_imager, served_judge) = match uses_station {
             true => {
-                let (i, j) = station(spec)?.split(clock.clone());
+                let (i, j) = station(spec)?.split(clock);
                 (Some(i), Some(j))
             }
             false => (None, None),
         };
-        let mut imager = hardware_imager(scenario, served_imager, &clock)?;
+        let mut imager = hardware_imager(scenario, served_imager, clock)?;
         let mut judge = SessionJudge::new(
             verdicts(scenario, served_judge, console)?,
             recorder.clone(),
             last_frame,
-            clock.clone(),
+            clock,
             index,
             ctx.goal_names.clone(),
         );
@@ -412,7 +409,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionO
             None,
             stream_seed(world.seed, "policy"),
         )?;
-        let mut loop_clock = clock.clone();
+        let mut loop_clock = clock;
         let mut observer = SharedRecorder(recorder.clone());
         let outcome = run_episode(
             EpisodePorts {
@@ -433,7 +430,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionO
         let outcome = match outcome {
             Ok(o) => o,
             Err(e) => {
-                recorder.abandon(&format!("{e}"));
+                recorder.abandon(&e.to_string());
                 let why = format!("trial {index} could not run: {e}");
                 info.notes.push(why.clone());
                 ending = Some(Ending::Partial(why));
@@ -465,7 +462,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionO
             console.borrow_mut().say(&why);
             info.notes.push(why.clone());
             if spec.on_link_loss == OnLinkLoss::Reconnect && index + 1 < opts.trials {
-                if let Some(c) = reconnect(spec, scenario, &ctx, &clock, console)? {
+                if let Some(c) = reconnect(spec, scenario, &ctx, clock, console)? {
                     (arm, ft, shared) = c.split();
                     continue;
                 }
@@ -516,13 +513,13 @@ fn reconnect(
     spec: &RealmanSpec,
     scenario: &Scenario,
     ctx: &CampaignContext,
-    clock: &WallClock,
+    clock: WallClock,
     console: &SharedConsole,
 ) -> Result<Option<RealmanClient>> {
     console
         .borrow_mut()
         .say("reconnecting (on_link_loss = \"reconnect\")");
-    let mut client = match connect(spec, clock.clone()) {
+    let mut client = match connect(spec, clock) {
         Ok(c) => c,
         Err(e) => {
             console

@@ -476,12 +476,15 @@ fn the_operator_judges_at_the_terminal_and_a_recorded_session_is_labelled_afterw
     let served = Served::start(&operator, &[], &dir.path().join("serve.json"));
     // The operator rejects the first stop: a premature stop ends the trial, nothing reached.
     let session = dir.path().join("operator-session");
+    let rrd = dir.path().join("operator.rrd");
     let mut args: Vec<String> = vec!["run".into(), operator];
     args.extend(served.args());
     args.extend([
         "--session".into(),
         session.display().to_string(),
         "--no-store".into(),
+        "--record".into(),
+        rrd.display().to_string(),
     ]);
     let o = run_typing(&args, "maybe\nn\n");
     let (stdout, stderr) = (text(&o.stdout), text(&o.stderr));
@@ -493,6 +496,18 @@ fn the_operator_judges_at_the_terminal_and_a_recorded_session_is_labelled_afterw
     assert!(stderr.contains("\"maybe\": answer y or n"), "{stderr}");
     assert!(
         stdout.contains("goals judged by: the operator at each stop"),
+        "{stdout}"
+    );
+    // With --record the trial also went to Rerun (an RRD file: its magic, and more than a
+    // header; tests/record_rrd.rs reads recordings back with the Rerun CLI).
+    let bytes = std::fs::read(&rrd).expect("the recording");
+    assert!(
+        bytes.starts_with(b"RRF2") && bytes.len() > 10_000,
+        "{} bytes",
+        bytes.len()
+    );
+    assert!(
+        stdout.contains(&format!("recording: {}", rrd.display())),
         "{stdout}"
     );
     let stops = lines(&session.join("trial-000/stops.jsonl"));

@@ -83,10 +83,9 @@ pub fn run_deployment(a: &RunArgs, scenario: &Scenario) -> Result<()> {
         (a.baselines || !a.with.is_empty(), "--baselines / --with"),
         (a.shard.is_some(), "--shard"),
         (
-            a.record.is_some() || a.spawn || a.connect.is_some(),
-            "Rerun recording (--record / --spawn / --connect; the session folder records everything)",
+            a.threads > 1,
+            "--threads (one arm runs one trial at a time)",
         ),
-        (a.threads > 1, "--threads (one arm runs one trial at a time)"),
     ];
     if let Some((_, what)) = refused.iter().find(|(on, _)| *on) {
         bail!(
@@ -96,6 +95,7 @@ pub fn run_deployment(a: &RunArgs, scenario: &Scenario) -> Result<()> {
         );
     }
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
+    OutputPath::check_optional("--record", a.record.as_deref())?;
     if let Some(dir) = &a.report {
         report::check_out_dir(dir)?;
     }
@@ -104,11 +104,19 @@ pub fn run_deployment(a: &RunArgs, scenario: &Scenario) -> Result<()> {
         .session
         .clone()
         .unwrap_or_else(|| default_session_dir(scenario));
+    let trials = a.trials.unwrap_or(scenario.trials);
+    let seed = a.seed.unwrap_or(scenario.seed);
+    let recording = super::run::open_recording(
+        a,
+        format!("{} on {} (seed {seed})", scenario.name, spec.addr),
+        (0..trials).collect(),
+    )?;
     let opts = DeployOptions {
-        trials: a.trials.unwrap_or(scenario.trials),
-        seed: a.seed.unwrap_or(scenario.seed),
+        trials,
+        seed,
         session: session.clone(),
         console: terminal(),
+        recording: recording.as_ref(),
     };
     scenarios::validate::validate_trials("--trials", opts.trials)?;
     eprintln!(
@@ -120,6 +128,16 @@ pub fn run_deployment(a: &RunArgs, scenario: &Scenario) -> Result<()> {
     );
     let outcome = scenarios::deploy::run_session(scenario, &opts)?;
     let results = outcome.results;
+    if let Some(rec) = &recording {
+        rec.flush()?;
+        if let Some(path) = &a.record {
+            println!(
+                "recording: {} (open with `rerun {}`)",
+                path.display(),
+                path.display()
+            );
+        }
+    }
     if !outcome.preflight_passed {
         bail!(
             "preflight failed ({}); nothing moved. The table above names each failing row; `sonotwin preflight --scenario {}` checks again",

@@ -167,7 +167,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     }
     // Every output is checked before the first trial, so a bad path costs no campaign.
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
-    let record = OutputPath::check_optional("--record", a.record.as_deref())?;
+    OutputPath::check_optional("--record", a.record.as_deref())?;
     if let Some(dir) = &a.report {
         if shard.is_some() {
             bail!("--report: one shard is not a campaign; merge the parts, then `sonotwin report` the merge");
@@ -204,35 +204,11 @@ pub fn run(a: RunArgs) -> Result<()> {
             a.report.as_deref(),
         );
     }
-    let targets = RecordTargets {
-        file: record.map(|r| r.path().to_path_buf()),
-        spawn: a.spawn,
-        connect: a.connect.clone(),
-    };
-    let recording = if targets.is_empty() {
-        None
-    } else {
-        let rates = RecordRates {
-            links_hz: a.record_links_hz,
-            scalars_hz: a.record_scalars_hz,
-            image_every: a.record_image_every,
-            twin_image_hz: a.record_image_hz,
-            twin_image_px: a.record_image_px,
-            // A live viewer wants the loop as it happens; a file, few and large chunks.
-            block_s: if a.spawn || a.connect.is_some() {
-                0.25
-            } else {
-                RecordRates::default().block_s
-            },
-            ..RecordRates::default()
-        };
-        let layout = CampaignLayout {
-            name: format!("{} (seed {})", scenario.name, opts.seed),
-            trials: opts.trial_indices().collect(),
-            camera: None,
-        };
-        Some(Recording::open(&targets, &layout, rates)?)
-    };
+    let recording = open_recording(
+        &a,
+        format!("{} (seed {})", scenario.name, opts.seed),
+        opts.trial_indices().collect(),
+    )?;
     let results = run_campaign_recorded(&scenario, &opts, recording.as_ref())?;
     if let Some(rec) = &recording {
         rec.flush()?;
@@ -272,6 +248,42 @@ pub fn run(a: RunArgs) -> Result<()> {
         report_check(&check(&scenario, &results))?;
     }
     Ok(())
+}
+
+/// The Rerun recording the flags ask for (`--record`, `--spawn`, `--connect`), if any.
+pub(crate) fn open_recording(
+    a: &RunArgs,
+    name: String,
+    trials: Vec<u32>,
+) -> Result<Option<Recording>> {
+    let targets = RecordTargets {
+        file: a.record.clone(),
+        spawn: a.spawn,
+        connect: a.connect.clone(),
+    };
+    if targets.is_empty() {
+        return Ok(None);
+    }
+    let rates = RecordRates {
+        links_hz: a.record_links_hz,
+        scalars_hz: a.record_scalars_hz,
+        image_every: a.record_image_every,
+        twin_image_hz: a.record_image_hz,
+        twin_image_px: a.record_image_px,
+        // A live viewer wants the loop as it happens; a file, few and large chunks.
+        block_s: if a.spawn || a.connect.is_some() {
+            0.25
+        } else {
+            RecordRates::default().block_s
+        },
+        ..RecordRates::default()
+    };
+    let layout = CampaignLayout {
+        name,
+        trials,
+        camera: None,
+    };
+    Ok(Some(Recording::open(&targets, &layout, rates)?))
 }
 
 /// After an interrupted campaign has written what finished: say so and exit non-zero.

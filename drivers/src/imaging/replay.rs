@@ -435,8 +435,8 @@ impl ClipWriter {
         })
     }
 
-    /// Appends one frame; its `time_s` must increase.
-    pub fn push(&mut self, frame: &controllers::Frame) -> Result<(), CaptureError> {
+    /// Appends one frame; its `time_s` must increase. Returns the frame's file.
+    pub fn push(&mut self, frame: &controllers::Frame) -> Result<PathBuf, CaptureError> {
         use std::io::Write;
         if let Some(prev) = self.last_time_s {
             if frame.time_s <= prev {
@@ -476,7 +476,7 @@ impl ClipWriter {
             .map_err(|e| clip_err(&self.dir.join("frames.csv"), e.to_string()))?;
         self.count += 1;
         self.last_time_s = Some(frame.time_s);
-        Ok(())
+        Ok(path)
     }
 
     /// Flushes the CSV index so far (a recording session calls it every second, so a power cut

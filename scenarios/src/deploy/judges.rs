@@ -159,7 +159,10 @@ impl<C: Clock> GoalJudge for SessionJudge<C> {
                     .borrow()
                     .stop_frame_path(goal_index, self.stops);
                 match save_frame_png(&abs, f) {
-                    Ok(()) => Some(rel),
+                    Ok(()) => {
+                        self.recorder.borrow_mut().saved(abs);
+                        Some(rel)
+                    }
                     Err(e) => {
                         tracing::warn!("stop frame not saved: {e:#}");
                         None

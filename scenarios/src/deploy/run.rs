@@ -52,12 +52,14 @@ pub struct DeploymentInfo {
 }
 
 /// How to run a session.
-pub struct DeployOptions {
+pub struct DeployOptions<'a> {
     pub trials: u32,
     pub seed: u64,
     /// The session folder (new or empty).
     pub session: PathBuf,
     pub console: SharedConsole,
+    /// Also log every trial to Rerun (what the loop saw: no twin truth on a real arm).
+    pub recording: Option<&'a crate::record::Recording>,
 }
 
 /// The results of a session (also written to `SESSION/results.json`).
@@ -254,6 +256,34 @@ impl EpisodeObserver for SharedRecorder {
     }
 }
 
+/// The policy with the operator's Ctrl-C in it: on a real arm an interrupt must end the trial
+/// at the next decision (the loop then stops the arm and lifts the probe off), not after it.
+struct Interruptible(Box<dyn controllers::Policy>);
+
+impl controllers::Policy for Interruptible {
+    fn reset(&mut self) {
+        self.0.reset()
+    }
+    fn decide(
+        &mut self,
+        obs: &controllers::Observation<'_>,
+    ) -> Result<Decision, controllers::PortError> {
+        if crate::interrupt::requested() {
+            return Err(controllers::PortError::Other {
+                port: "operator",
+                detail: "interrupted (Ctrl-C or SIGTERM)".into(),
+            });
+        }
+        self.0.decide(obs)
+    }
+    fn wants_ground_truth(&self) -> bool {
+        self.0.wants_ground_truth()
+    }
+    fn wants_images(&self) -> bool {
+        self.0.wants_images()
+    }
+}
+
 /// Why a session ends early.
 enum Ending {
     Partial(String),
@@ -261,7 +291,7 @@ enum Ending {
 
 /// Runs the session. Bad settings, an unusable session folder, a failed connection and a failed
 /// preflight are errors before anything moves.
-pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionOutcome> {
+pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<SessionOutcome> {
     let spec = realman_spec(scenario)?;
     let ctx = CampaignContext::new(scenario)?;
     create_session_dir(&opts.session)?;
@@ -403,27 +433,53 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionO
             index,
             ctx.goal_names.clone(),
         );
-        let mut policy = build_policy(
+        let mut policy = Interruptible(build_policy(
             &scenario.policy,
             &ctx,
             None,
             stream_seed(world.seed, "policy"),
-        )?;
+        )?);
         let mut loop_clock = clock;
-        let mut observer = SharedRecorder(recorder.clone());
+        let mut session_log = SharedRecorder(recorder.clone());
+        let probe = phantoms::render::ProbeConfig::default();
+        let mut rerun = opts.recording.map(|rec| {
+            rec.trial(&crate::record::TrialInfo {
+                index,
+                seed: world.seed,
+                subject: &world.subject,
+                scenario: &scenario.name,
+                goal_names: &ctx.goal_names,
+                model: ctx.model.clone(),
+                probe: &probe,
+            })
+        });
+        let mut both;
+        let observer: &mut dyn EpisodeObserver = match rerun.as_mut() {
+            Some(r) => {
+                both = crate::strip::Tee {
+                    first: &mut session_log,
+                    second: r,
+                };
+                &mut both
+            }
+            None => &mut session_log,
+        };
         let outcome = run_episode(
             EpisodePorts {
                 arm: &mut arm,
                 ft: &mut ft,
                 clock: &mut loop_clock,
                 imager: imager.as_mut(),
-                policy: policy.as_mut(),
+                policy: &mut policy,
                 judge: &mut judge,
             },
             &setup,
-            &mut observer,
+            observer,
         );
-        drop((observer, judge, imager));
+        drop((session_log, judge, imager));
+        if let Some(r) = rerun.as_mut() {
+            r.finish();
+        }
         let recorder = Rc::try_unwrap(recorder)
             .map_err(|_| anyhow!("trial {index}: the recorder is still shared"))?
             .into_inner();
@@ -447,6 +503,9 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions) -> Result<SessionO
         record.start = Some(world.start.clone());
         record.sim_time_s = record.outcome.end_time_s;
         recorder.finish(&record)?;
+        if let Some(rec) = opts.recording {
+            rec.log_outcome(&record, record.outcome.end_time_s);
+        }
         console
             .borrow_mut()
             .say(&trial_line(&record, &ctx.goal_names));

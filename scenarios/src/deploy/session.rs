@@ -36,6 +36,52 @@ use serde_json::json;
 /// How far behind the loop the files may fall.
 pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
 
+/// Makes written files durable off the loop's thread: `fsync` costs milliseconds a file, which
+/// the real-time loop must not wait for. Each second the recorder hands over what it wrote
+/// since the last time (its flushed log, the clip's index, the new frames); the thread syncs
+/// them, so a power cut loses at most about a second.
+struct Syncer {
+    tx: Option<std::sync::mpsc::Sender<Vec<PathBuf>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Syncer {
+    fn spawn() -> Syncer {
+        let (tx, rx) = std::sync::mpsc::channel::<Vec<PathBuf>>();
+        let thread = std::thread::Builder::new()
+            .name("session-sync".into())
+            .spawn(move || {
+                for batch in rx {
+                    for path in batch {
+                        let synced = File::open(&path).and_then(|f| f.sync_data());
+                        if let Err(e) = synced {
+                            tracing::warn!("session: cannot sync {}: {e}", path.display());
+                        }
+                    }
+                }
+            })
+            .ok();
+        Syncer {
+            tx: Some(tx),
+            thread,
+        }
+    }
+
+    fn sync(&self, paths: Vec<PathBuf>) {
+        if let Some(tx) = &self.tx {
+            let _ = tx.send(paths);
+        }
+    }
+
+    /// Waits until everything handed over is synced.
+    fn finish(&mut self) {
+        self.tx = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 /// Creates the session folder: a new path or an empty folder; anything else is refused, so an
 /// earlier session is never written over.
 pub fn create_session_dir(dir: &Path) -> Result<()> {
@@ -98,6 +144,9 @@ pub struct TrialRecorder {
     last_frame: LastFrame,
     last_flush: Instant,
     error: Option<String>,
+    syncer: Syncer,
+    /// Files written since the last hand-over to the syncer.
+    unsynced: Vec<PathBuf>,
 }
 
 fn pose7(p: &nalgebra::Isometry3<f64>) -> [f64; 7] {
@@ -133,6 +182,8 @@ impl TrialRecorder {
             last_frame,
             last_flush: Instant::now(),
             error: None,
+            syncer: Syncer::spawn(),
+            unsynced: Vec::new(),
         })
     }
 
@@ -144,6 +195,11 @@ impl TrialRecorder {
     pub fn stop_frame_path(&self, goal: usize, count: usize) -> (PathBuf, String) {
         let name = format!("stops/stop-{count:02}-goal-{}.png", goal + 1);
         (self.dir.join(&name), format!("{}/{name}", self.rel))
+    }
+
+    /// A stop frame saved by the judge, to be synced with the rest.
+    pub fn saved(&mut self, path: PathBuf) {
+        self.unsynced.push(path);
     }
 
     pub fn record_stop(&mut self, stop: &RecordedStop) {
@@ -174,16 +230,23 @@ impl TrialRecorder {
         }
     }
 
-    /// Flushes every writer to the operating system.
+    /// Flushes every writer to the operating system and hands the files to the syncer.
     pub fn flush(&mut self) {
         self.last_flush = Instant::now();
-        let r = self.log.flush();
+        let r = self.log.flush().and_then(|_| self.stops.flush());
         self.note(r);
         if let Some(c) = self.clip.as_mut() {
             if let Err(e) = c.flush() {
                 self.note(Err(std::io::Error::other(e.to_string())));
             }
         }
+        let mut batch = std::mem::take(&mut self.unsynced);
+        batch.extend(
+            ["log.jsonl", "stops.jsonl", "clip/frames.csv"]
+                .iter()
+                .map(|f| self.dir.join(f)),
+        );
+        self.syncer.sync(batch);
     }
 
     /// A trial that could not run: what was recorded is flushed and kept, with the reason in
@@ -193,6 +256,7 @@ impl TrialRecorder {
         if let Some(c) = self.clip.take() {
             let _ = c.finish();
         }
+        self.syncer.finish();
         if let Err(e) = std::fs::write(self.dir.join("error.txt"), format!("{reason}\n")) {
             tracing::error!("{}: cannot write error.txt: {e}", self.dir.display());
         }
@@ -204,6 +268,7 @@ impl TrialRecorder {
         if let Some(c) = self.clip.take() {
             c.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
         }
+        self.syncer.finish();
         write_json_atomic(&self.dir.join("trial.json"), record)?;
         match self.error.take() {
             Some(e) => bail!("recording {}: {e}", self.dir.display()),

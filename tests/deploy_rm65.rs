@@ -22,6 +22,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use cli_support::{sonotwin, text};
+
 use serde_json::Value;
 
 static REAL_TIME: Mutex<()> = Mutex::new(());
@@ -243,6 +244,17 @@ fn a_session_through_the_served_twin_matches_the_direct_twin() {
         assert!(session.join(shown).is_file(), "{shown}");
         assert!(trial.join("trial.json").is_file());
     }
+    // Every trial is also a world-model trajectory, loadable as a dataset.
+    let info = cli_support::succeeds(&[
+        "dataset",
+        "info",
+        &session.join("dataset").display().to_string(),
+    ]);
+    assert!(
+        info.lines()
+            .any(|l| l.starts_with("total") && l.split_whitespace().nth(1) == Some("2")),
+        "{info}"
+    );
     served.stop(&dir.path().join("serve.json"));
 
     // The same trials on the twin in process.

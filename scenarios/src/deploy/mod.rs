@@ -5,11 +5,13 @@
 //! - [`config`]: the `[arm]`, `[judge]` settings of a deployment scenario, checked on load.
 //! - [`preflight`]: the checks before anything moves (controller, tool, sensor, reach, link).
 //! - [`judges`]: goals without ground truth: the served twin, the operator, or a recording.
-//! - [`session`]: the recorded session, flushed every second.
+//! - [`session`]: the recorded session, flushed every second; [`dataset`]: its trials as
+//!   world-model trajectories.
 //! - [`run`]: the session's order of stages.
 //! - [`label`]: verdicts given afterwards for a session recorded with `[judge] kind = "record"`.
 
 pub mod config;
+pub mod dataset;
 pub mod judges;
 pub mod label;
 pub mod preflight;

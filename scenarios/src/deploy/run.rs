@@ -360,6 +360,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
     let parts = LoopParts::new(&ctx, scenario);
     let setup = parts.setup(&ctx, scenario);
     let mut trials: Vec<TrialRecord> = Vec::new();
+    let mut dataset_ids: Vec<String> = Vec::new();
     let mut ending: Option<Ending> = None;
     crate::interrupt::install();
     for index in 0..opts.trials {
@@ -413,6 +414,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
             &opts.session,
             index,
             last_frame.clone(),
+            world.base_from_phantom,
         )?));
         // One station connection per trial carries both served ports (it serves one client).
         let uses_station =
@@ -502,7 +504,22 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
         );
         record.start = Some(world.start.clone());
         record.sim_time_s = record.outcome.end_time_s;
-        recorder.finish(&record)?;
+        let meta = super::dataset::trajectory_meta(
+            index,
+            &world.subject,
+            scenario.task,
+            &ctx.goal_names,
+            scenario.episode.policy_rate_hz,
+            format!(
+                "sonotwin deployment session {} on {} ({})",
+                opts.session.display(),
+                spec.addr,
+                info.controller_version
+            ),
+        );
+        if let Some(t) = recorder.finish(&record, meta)? {
+            super::dataset::append(&opts.session, &t, &mut dataset_ids)?;
+        }
         if let Some(rec) = opts.recording {
             rec.log_outcome(&record, record.outcome.end_time_s);
         }

@@ -13,6 +13,8 @@
 //!     clip/frames/*.png  (`[imager] kind = "replay", clip = "SESSION/trial-000/clip"`)
 //!     stops.jsonl        each stop of the policy: goal, frame, verdict and who gave it
 //!     trial.json         the trial's record, when it ended
+//!   dataset/             every finished trial as a world-model trajectory (`deploy::dataset`;
+//!                        `sonotwin dataset info SESSION/dataset`)
 //! ```
 //!
 //! Writers are buffered and flushed at least once a second of wall time (and at the end of each
@@ -147,6 +149,10 @@ pub struct TrialRecorder {
     syncer: Syncer,
     /// Files written since the last hand-over to the syncer.
     unsynced: Vec<PathBuf>,
+    /// The trial as a world-model trajectory (`deploy::dataset`).
+    trajectory: super::dataset::TrajectoryCollector,
+    /// `(goal, loop time)` of every stop the judge accepted.
+    accepted: Vec<(usize, f64)>,
 }
 
 fn pose7(p: &nalgebra::Isometry3<f64>) -> [f64; 7] {
@@ -161,8 +167,14 @@ fn num(v: f64) -> serde_json::Value {
 }
 
 impl TrialRecorder {
-    /// Creates `SESSION/trial-NNN/`.
-    pub fn create(session: &Path, trial: u32, last_frame: LastFrame) -> Result<Self> {
+    /// Creates `SESSION/trial-NNN/`. `base_from_phantom` is the scenario's nominal placement
+    /// (for the trajectory's poses in the phantom frame).
+    pub fn create(
+        session: &Path,
+        trial: u32,
+        last_frame: LastFrame,
+        base_from_phantom: nalgebra::Isometry3<f64>,
+    ) -> Result<Self> {
         let rel = format!("trial-{trial:03}");
         let dir = session.join(&rel);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -184,6 +196,8 @@ impl TrialRecorder {
             error: None,
             syncer: Syncer::spawn(),
             unsynced: Vec::new(),
+            trajectory: super::dataset::TrajectoryCollector::new(base_from_phantom),
+            accepted: Vec::new(),
         })
     }
 
@@ -203,6 +217,9 @@ impl TrialRecorder {
     }
 
     pub fn record_stop(&mut self, stop: &RecordedStop) {
+        if stop.reached {
+            self.accepted.push((stop.goal, stop.time_s));
+        }
         let line = serde_json::to_string(stop).unwrap_or_default();
         let r = writeln!(self.stops, "{line}").and_then(|_| self.stops.flush());
         self.note(r);
@@ -262,18 +279,23 @@ impl TrialRecorder {
         }
     }
 
-    /// Writes `trial.json` and closes the trial's files; the first write error, if any.
-    pub fn finish(mut self, record: &crate::results::TrialRecord) -> Result<()> {
+    /// Writes `trial.json` and closes the trial's files (the first write error, if any); the
+    /// trial as a trajectory with `meta` (`None`: fewer than two frames).
+    pub fn finish(
+        mut self,
+        record: &crate::results::TrialRecord,
+        meta: worldmodel::data::TrajectoryMeta,
+    ) -> Result<Option<worldmodel::data::Trajectory>> {
         self.flush();
         if let Some(c) = self.clip.take() {
             c.finish().map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         self.syncer.finish();
         write_json_atomic(&self.dir.join("trial.json"), record)?;
-        match self.error.take() {
-            Some(e) => bail!("recording {}: {e}", self.dir.display()),
-            None => Ok(()),
+        if let Some(e) = self.error.take() {
+            bail!("recording {}: {e}", self.dir.display());
         }
+        Ok(self.trajectory.finish(meta, &self.accepted))
     }
 }
 
@@ -283,6 +305,7 @@ impl EpisodeObserver for TrialRecorder {
     }
 
     fn on_tick(&mut self, tick: &TickRecord<'_>) {
+        self.trajectory.on_tick(tick);
         let state = tick
             .state
             .map(|s| json!({"q": s.joint_positions_rad, "tcp": pose7(&s.tcp_pose)}));
@@ -309,6 +332,7 @@ impl EpisodeObserver for TrialRecorder {
 
     fn on_frame(&mut self, frame: &Frame, goal_index: usize) {
         *self.last_frame.borrow_mut() = Some(frame.clone());
+        self.trajectory.on_frame(frame);
         if let Some(c) = self.clip.as_mut() {
             if let Err(e) = c.push(frame) {
                 // A frame out of order (a replayed clip restarting) is skipped, not fatal.

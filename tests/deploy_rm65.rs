@@ -594,3 +594,67 @@ fn the_operator_judges_at_the_terminal_and_a_recorded_session_is_labelled_afterw
     assert!(!o.status.success());
     assert!(!session.join("labels.json").exists());
 }
+
+#[test]
+fn bad_deployment_input_is_refused_before_anything_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    let refused = |args: &[&str], want: &str| {
+        let o = sonotwin(args);
+        let err = text(&o.stderr);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(err.contains(want), "{args:?}: {err}");
+    };
+    let s = scenario();
+    refused(
+        &["run", &s, "--baselines"],
+        "--baselines / --with does not apply",
+    );
+    refused(&["run", &s, "--shard", "0/2"], "--shard does not apply");
+    refused(
+        &["run", "scenarios/carotid.toml", "--session", "x"],
+        "--session records a run on a real arm",
+    );
+    refused(
+        &["run", "scenarios/carotid.toml", "--arm-addr", "127.0.0.1:1"],
+        "runs on the twin",
+    );
+    // A session folder that holds something is never written over.
+    let used = dir.path().join("used");
+    std::fs::create_dir(&used).unwrap();
+    std::fs::write(used.join("notes.txt"), "mine").unwrap();
+    let used_arg = used.display().to_string();
+    refused(
+        &[
+            "run",
+            &s,
+            "--arm-addr",
+            "127.0.0.1:1",
+            "--session",
+            &used_arg,
+        ],
+        "sessions are never written over",
+    );
+    assert_eq!(
+        std::fs::read_to_string(used.join("notes.txt")).unwrap(),
+        "mine"
+    );
+    // Nobody listening: the address is named, and no session folder is left behind.
+    let fresh = dir.path().join("fresh");
+    let fresh_arg = fresh.display().to_string();
+    refused(
+        &[
+            "run",
+            &s,
+            "--arm-addr",
+            "127.0.0.1:1",
+            "--session",
+            &fresh_arg,
+        ],
+        "[arm] addr = \"127.0.0.1:1\"",
+    );
+    assert!(!fresh.exists());
+    refused(
+        &["preflight", "--scenario", &s, "--arm-addr", "127.0.0.1:1"],
+        "cannot connect to 127.0.0.1:1",
+    );
+}

@@ -224,7 +224,7 @@ pub struct CampaignResults {
     /// Set for a run on a real arm or a served twin (`[arm] driver = "realman"`): the
     /// controller's software version, who judged the goals, the session folder, preflight.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub deployment: Option<crate::deploy::DeploymentInfo>,
+    pub deployment: Option<crate::deploy::info::DeploymentInfo>,
 }
 
 /// Which slice of a campaign a part file holds.

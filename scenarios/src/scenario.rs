@@ -128,7 +128,7 @@ pub enum ArmSpec {
     Twin,
     /// A RealMan controller (or `sonotwin serve-rm65`) over JSON/TCP, one trial at a time in
     /// real time (`crate::deploy`).
-    Realman(Box<crate::deploy::RealmanSpec>),
+    Realman(Box<crate::deploy::config::RealmanSpec>),
 }
 
 /// The policy.
@@ -406,7 +406,7 @@ pub struct Scenario {
     /// Who judges the goals: the phantom on the twin; the served twin, the operator or a later
     /// labelling on a real arm.
     #[serde(default)]
-    pub judge: crate::deploy::JudgeSpec,
+    pub judge: crate::deploy::config::JudgeSpec,
     #[serde(default)]
     pub policy: PolicySpec,
     /// Action calibration file (relative to the scenario file); default: the shipped one.
@@ -484,6 +484,62 @@ pub fn parse_error(text: &str, e: &toml::de::Error) -> anyhow::Error {
         None
     })();
     located.unwrap_or_else(|| anyhow::anyhow!("{e}"))
+}
+
+/// Checks that the arm, the imager, the judge and the policy of a scenario fit together: the
+/// in-process twin's parts on the twin, hardware parts on a real arm.
+fn check_parts_fit(s: &Scenario) -> Result<()> {
+    match &s.arm {
+        ArmSpec::Twin => {
+            if s.imager.is_hardware() {
+                bail!(
+                    "[imager] kind = \"{}\" reads a device, a clip or the served twin: it needs [arm] driver = \"realman\"",
+                    s.imager.label()
+                );
+            }
+            if s.judge != crate::deploy::config::JudgeSpec::Phantom {
+                bail!(
+                    "[judge] kind = \"{}\" judges on hardware: it needs [arm] driver = \"realman\" (the twin judges with the phantom)",
+                    s.judge.label()
+                );
+            }
+        }
+        ArmSpec::Realman(spec) => {
+            spec.validate()?;
+            if !s.imager.is_hardware() {
+                bail!(
+                    "[imager] kind = \"{}\" needs the in-process twin; with [arm] driver = \"realman\" use \"served\", \"replay\" or \"v4l2\"",
+                    s.imager.label()
+                );
+            }
+            if s.judge == crate::deploy::config::JudgeSpec::Phantom {
+                bail!("[judge]: with [arm] driver = \"realman\" the phantom cannot judge; set kind = \"served\" (the served twin), \"operator\" or \"record\"");
+            }
+            let served = s.imager == ImagerSpec::Served
+                || s.judge == crate::deploy::config::JudgeSpec::Served;
+            if served && spec.station.is_none() {
+                bail!("arm.station: the served imager and judge read the served twin's station; give its address (serve-rm65 --scenario prints it)");
+            }
+            let privileged = match &s.policy {
+                PolicySpec::Expert(_) => s.judge != crate::deploy::config::JudgeSpec::Served,
+                PolicySpec::Descent(_) => true,
+                PolicySpec::Baseline { motion, stop, .. } => {
+                    *motion == MotionSource::Expert || *stop == StopSource::Oracle
+                }
+                _ => false,
+            };
+            if privileged {
+                bail!(
+                    "policy kind {:?} reads the phantom's ground truth: on a real arm it runs only against the served twin with [judge] kind = \"served\" (descent and baseline policies only on the in-process twin)",
+                    s.policy.label()
+                );
+            }
+            if !s.faults.is_empty() {
+                bail!("[faults]: fault injection runs on the twin; against a served twin inject link faults with serve-rm65's flags");
+            }
+        }
+    }
+    Ok(())
 }
 
 impl Scenario {
@@ -599,7 +655,7 @@ impl Scenario {
             }
         }
         self.faults.validate()?;
-        crate::deploy::check_scenario(self)?;
+        check_parts_fit(self)?;
         if let Some(c) = &self.contact {
             c.validate()
                 .map_err(|e| anyhow::anyhow!("[contact]: {e}"))?;
@@ -811,7 +867,7 @@ mod tests {
             spec.between_trials,
             crate::deploy::config::BetweenTrials::Wait
         );
-        assert_eq!(s.judge, crate::deploy::JudgeSpec::Operator);
+        assert_eq!(s.judge, crate::deploy::config::JudgeSpec::Operator);
         let driver = spec.driver_config();
         assert_eq!(driver.watchdog_s, Some(0.08));
         assert!(driver.validate().is_ok());

@@ -4,15 +4,13 @@
 //! `[judge] kind = "record"`).
 
 use std::cell::RefCell;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::rc::Rc;
 
 use anyhow::{bail, Result};
 use scenarios::deploy::judges::{SharedConsole, TerminalConsole};
-use scenarios::deploy::{DeployOptions, RealmanSpec};
 use scenarios::scenario::{ArmSpec, Scenario};
 
-use super::run::{print_results, RunArgs};
 use crate::output::OutputPath;
 
 /// Flags that point a deployment scenario at another controller or station.
@@ -61,124 +59,17 @@ impl ArmFlags {
     }
 }
 
-fn terminal() -> SharedConsole {
+/// The operator at this terminal.
+pub(crate) fn terminal() -> SharedConsole {
     Rc::new(RefCell::new(TerminalConsole))
 }
 
 /// `sessions/<scenario>-<UTC time>`: a new folder per session.
-fn default_session_dir(scenario: &Scenario) -> PathBuf {
+pub(crate) fn default_session_dir(scenario: &Scenario) -> PathBuf {
     let now = jiff::Timestamp::now()
         .strftime("%Y%m%dT%H%M%SZ")
         .to_string();
     PathBuf::from("sessions").join(format!("{}-{now}", scenario.name))
-}
-
-/// `sonotwin run` of a deployment scenario.
-pub fn run_deployment(a: &RunArgs, scenario: &Scenario) -> Result<()> {
-    let spec: &RealmanSpec = match &scenario.arm {
-        ArmSpec::Realman(s) => s,
-        ArmSpec::Twin => bail!("{}: not a deployment scenario", scenario.origin()),
-    };
-    let refused = [
-        (a.baselines || !a.with.is_empty(), "--baselines / --with"),
-        (a.shard.is_some(), "--shard"),
-        (
-            a.threads > 1,
-            "--threads (one arm runs one trial at a time)",
-        ),
-    ];
-    if let Some((_, what)) = refused.iter().find(|(on, _)| *on) {
-        bail!(
-            "{}: [arm] driver = \"realman\" ({}) runs one trial at a time on the arm; {what} does not apply",
-            scenario.origin(),
-            spec.addr
-        );
-    }
-    let out = OutputPath::check_optional("--out", a.out.as_deref())?;
-    OutputPath::check_optional("--record", a.record.as_deref())?;
-    if let Some(dir) = &a.report {
-        report::check_out_dir(dir)?;
-    }
-    let mut store = a.store.open(a.out.as_deref())?;
-    let session = a
-        .session
-        .clone()
-        .unwrap_or_else(|| default_session_dir(scenario));
-    let trials = a.trials.unwrap_or(scenario.trials);
-    let seed = a.seed.unwrap_or(scenario.seed);
-    let recording = super::run::open_recording(
-        a,
-        format!("{} on {} (seed {seed})", scenario.name, spec.addr),
-        (0..trials).collect(),
-    )?;
-    let opts = DeployOptions {
-        trials,
-        seed,
-        session: session.clone(),
-        console: terminal(),
-        recording: recording.as_ref(),
-    };
-    scenarios::validate::validate_trials("--trials", opts.trials)?;
-    eprintln!(
-        "deployment: {} trial(s) of {} through the RealMan driver at {}; session {}",
-        opts.trials,
-        scenario.name,
-        spec.addr,
-        session.display()
-    );
-    let outcome = scenarios::deploy::run_session(scenario, &opts)?;
-    let results = outcome.results;
-    if let Some(rec) = &recording {
-        rec.flush()?;
-        if let Some(path) = &a.record {
-            println!(
-                "recording: {} (open with `rerun {}`)",
-                path.display(),
-                path.display()
-            );
-        }
-    }
-    if !outcome.preflight_passed {
-        bail!(
-            "preflight failed ({}); nothing moved. The table above names each failing row; `sonotwin preflight --scenario {}` checks again",
-            results
-                .deployment
-                .as_ref()
-                .map(|d| d.preflight.failures().join(", "))
-                .unwrap_or_default(),
-            scenario.source.as_deref().unwrap_or(Path::new("F")).display()
-        );
-    }
-    print_results(&results);
-    println!("session: {}", session.display());
-    if let Some(out) = &out {
-        out.write_json(&results)?;
-        println!("results: {}", out.path().display());
-    }
-    let store_id = match &mut store {
-        Some(store) => Some(store.append(&results, Some(scenario), a.out.as_deref())?),
-        None => None,
-    };
-    if let Some(dir) = &a.report {
-        let run =
-            super::report::this_build(scenario.name.clone(), &results, a.out.as_deref(), store_id);
-        super::report::write(
-            vec![run],
-            &super::report::store_of(store.as_ref()),
-            Vec::new(),
-            dir,
-        )?;
-    }
-    if let Some(p) = &results.partial {
-        bail!(
-            "session ended early: {} ({} of {} trials finished; the tables, {} and any --out file hold those, marked \"partial\")",
-            p.reason,
-            p.trials_finished,
-            p.trials_requested,
-            session.join("results.json").display()
-        );
-    }
-    Ok(())
 }
 
 #[derive(clap::Args, Debug)]

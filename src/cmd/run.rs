@@ -1,17 +1,19 @@
 //! `sonotwin run SCENARIO`: a campaign with tables on stdout and JSON results.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
+use super::deploy;
 use super::report as report_cmd;
 use super::store::{RunStore, StoreFlags};
 use crate::output::OutputPath;
 use scenarios::campaign::{check, run_campaign_recorded, CampaignOptions};
+use scenarios::deploy::{DeployOptions, RealmanSpec};
 use scenarios::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
 use scenarios::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
 use scenarios::report::{safety_table, success_table, CampaignResults};
-use scenarios::scenario::Scenario;
+use scenarios::scenario::{ArmSpec, Scenario};
 use scenarios::shard::Shard;
 
 #[derive(clap::Args)]
@@ -93,7 +95,7 @@ pub struct RunArgs {
     #[arg(long, value_name = "DIR")]
     pub session: Option<PathBuf>,
     #[command(flatten)]
-    pub arm: super::deploy::ArmFlags,
+    pub arm: deploy::ArmFlags,
 }
 
 /// The shard this run covers: `--shard`, else the batch system's task index (said on stderr,
@@ -141,7 +143,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     let mut scenario = Scenario::load(&a.scenario)?;
     a.arm.apply(&mut scenario)?;
     if matches!(scenario.arm, scenarios::scenario::ArmSpec::Realman(_)) {
-        return super::deploy::run_deployment(&a, &scenario);
+        return run_on_arm(&a, &scenario);
     }
     if a.session.is_some() {
         bail!(
@@ -246,6 +248,114 @@ pub fn run(a: RunArgs) -> Result<()> {
             println!("check: judged on this shard's trials only; merge the parts and check those");
         }
         report_check(&check(&scenario, &results))?;
+    }
+    Ok(())
+}
+
+/// `sonotwin run` of a deployment scenario.
+fn run_on_arm(a: &RunArgs, scenario: &Scenario) -> Result<()> {
+    let spec: &RealmanSpec = match &scenario.arm {
+        ArmSpec::Realman(s) => s,
+        ArmSpec::Twin => bail!("{}: not a deployment scenario", scenario.origin()),
+    };
+    let refused = [
+        (a.baselines || !a.with.is_empty(), "--baselines / --with"),
+        (a.shard.is_some(), "--shard"),
+        (
+            a.threads > 1,
+            "--threads (one arm runs one trial at a time)",
+        ),
+    ];
+    if let Some((_, what)) = refused.iter().find(|(on, _)| *on) {
+        bail!(
+            "{}: [arm] driver = \"realman\" ({}) runs one trial at a time on the arm; {what} does not apply",
+            scenario.origin(),
+            spec.addr
+        );
+    }
+    let out = OutputPath::check_optional("--out", a.out.as_deref())?;
+    OutputPath::check_optional("--record", a.record.as_deref())?;
+    if let Some(dir) = &a.report {
+        report::check_out_dir(dir)?;
+    }
+    let mut store = a.store.open(a.out.as_deref())?;
+    let session = a
+        .session
+        .clone()
+        .unwrap_or_else(|| deploy::default_session_dir(scenario));
+    let trials = a.trials.unwrap_or(scenario.trials);
+    let seed = a.seed.unwrap_or(scenario.seed);
+    let recording = open_recording(
+        a,
+        format!("{} on {} (seed {seed})", scenario.name, spec.addr),
+        (0..trials).collect(),
+    )?;
+    let opts = DeployOptions {
+        trials,
+        seed,
+        session: session.clone(),
+        console: deploy::terminal(),
+        recording: recording.as_ref(),
+    };
+    scenarios::validate::validate_trials("--trials", opts.trials)?;
+    eprintln!(
+        "deployment: {} trial(s) of {} through the RealMan driver at {}; session {}",
+        opts.trials,
+        scenario.name,
+        spec.addr,
+        session.display()
+    );
+    let outcome = scenarios::deploy::run_session(scenario, &opts)?;
+    let results = outcome.results;
+    if let Some(rec) = &recording {
+        rec.flush()?;
+        if let Some(path) = &a.record {
+            println!(
+                "recording: {} (open with `rerun {}`)",
+                path.display(),
+                path.display()
+            );
+        }
+    }
+    if !outcome.preflight_passed {
+        bail!(
+            "preflight failed ({}); nothing moved. The table above names each failing row; `sonotwin preflight --scenario {}` checks again",
+            results
+                .deployment
+                .as_ref()
+                .map(|d| d.preflight.failures().join(", "))
+                .unwrap_or_default(),
+            scenario.source.as_deref().unwrap_or(Path::new("F")).display()
+        );
+    }
+    print_results(&results);
+    println!("session: {}", session.display());
+    if let Some(out) = &out {
+        out.write_json(&results)?;
+        println!("results: {}", out.path().display());
+    }
+    let store_id = match &mut store {
+        Some(store) => Some(store.append(&results, Some(scenario), a.out.as_deref())?),
+        None => None,
+    };
+    if let Some(dir) = &a.report {
+        let run =
+            report_cmd::this_build(scenario.name.clone(), &results, a.out.as_deref(), store_id);
+        report_cmd::write(
+            vec![run],
+            &report_cmd::store_of(store.as_ref()),
+            Vec::new(),
+            dir,
+        )?;
+    }
+    if let Some(p) = &results.partial {
+        bail!(
+            "session ended early: {} ({} of {} trials finished; the tables, {} and any --out file hold those, marked \"partial\")",
+            p.reason,
+            p.trials_finished,
+            p.trials_requested,
+            session.join("results.json").display()
+        );
     }
     Ok(())
 }

@@ -10,89 +10,14 @@ use drivers::realman::RealmanClient;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use phantoms::goals;
 use robot_models::{FrameId, IkOptions, KinematicModel, RM65B_NECK_HOME_DEG};
-use serde::{Deserialize, Serialize};
 
 use super::config::RealmanSpec;
+pub use super::info::{PreflightReport, PreflightRow};
 use crate::scenario::Scenario;
 use crate::trial::CampaignContext;
 
 /// Standard gravity, for the probe's weight on the sensor.
 const G_M_S2: f64 = 9.80665;
-
-/// One check.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PreflightRow {
-    /// What was checked (`controller version`, `tool frame`, ...): the row a failure names.
-    pub check: String,
-    pub passed: bool,
-    pub measured: String,
-    pub expected: String,
-}
-
-/// Every check, in the order they ran.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct PreflightReport {
-    pub controller_version: String,
-    pub rows: Vec<PreflightRow>,
-}
-
-impl PreflightReport {
-    pub fn passed(&self) -> bool {
-        self.rows.iter().all(|r| r.passed)
-    }
-
-    /// The names of the rows that failed.
-    pub fn failures(&self) -> Vec<&str> {
-        self.rows
-            .iter()
-            .filter(|r| !r.passed)
-            .map(|r| r.check.as_str())
-            .collect()
-    }
-
-    /// The table for people.
-    pub fn table(&self) -> String {
-        let w = self
-            .rows
-            .iter()
-            .map(|r| r.check.len())
-            .max()
-            .unwrap_or(5)
-            .max(5);
-        let m = self
-            .rows
-            .iter()
-            .map(|r| r.measured.len())
-            .max()
-            .unwrap_or(8)
-            .max(8);
-        let mut s = format!("{:<w$}  {:<4}  {:<m$}  expected\n", "check", "", "measured");
-        for r in &self.rows {
-            s += &format!(
-                "{:<w$}  {:<4}  {:<m$}  {}\n",
-                r.check,
-                if r.passed { "ok" } else { "FAIL" },
-                r.measured,
-                r.expected
-            );
-        }
-        s
-    }
-
-    fn row(&mut self, check: &str, passed: bool, measured: String, expected: String) {
-        self.rows.push(PreflightRow {
-            check: check.into(),
-            passed,
-            measured,
-            expected,
-        });
-    }
-
-    /// A check that could not be made counts as failed, with the reason as its measurement.
-    fn unmeasured(&mut self, check: &str, error: impl std::fmt::Display, expected: String) {
-        self.row(check, false, format!("error: {error}"), expected);
-    }
-}
 
 /// The probe's pose in the flange frame and its payload, as the scenario expects the controller
 /// to have them (the scenario's `tool_*` and `payload_kg`, else the RM65-B model's probe).

@@ -21,9 +21,9 @@ use drivers::station::{ServedImager, ServedJudge, StationClient, StationClientCo
 use drivers::WallClock;
 use nalgebra::Translation3;
 use robot_models::{FrameId, IkOptions};
-use serde::{Deserialize, Serialize};
 
 use super::config::{AfterSafetyStop, BetweenTrials, JudgeSpec, OnLinkLoss, RealmanSpec};
+use super::info::DeploymentInfo;
 use super::judges::{SessionJudge, SharedConsole, Verdicts};
 use super::preflight::{run_preflight, PreflightReport};
 use super::session::{create_session_dir, write_json_atomic, LastFrame, TrialRecorder};
@@ -31,25 +31,6 @@ use crate::campaign::{ResultsHeader, SafetyParams};
 use crate::report::{CampaignResults, PartialRun, TrialRecord};
 use crate::scenario::{ArmSpec, ImagerSpec, Scenario};
 use crate::trial::{build_policy, build_world, CampaignContext, LoopParts};
-
-/// What a deployment run was, in its results file (`deployment`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DeploymentInfo {
-    pub driver: String,
-    pub addr: String,
-    /// The controller's software (`Product_version`), as preflight read it.
-    pub controller_version: String,
-    /// Who judged the goals: `served` (the served twin), `operator`, `record` (the policy's
-    /// word, to be labelled with `sonotwin label`).
-    pub judge: String,
-    pub imager: String,
-    /// The recorded session's folder.
-    pub session: String,
-    pub preflight: PreflightReport,
-    /// Faults and operator decisions that ended or changed the session, in order.
-    #[serde(default)]
-    pub notes: Vec<String>,
-}
 
 /// How to run a session.
 pub struct DeployOptions<'a> {
@@ -294,15 +275,25 @@ enum Ending {
 pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<SessionOutcome> {
     let spec = realman_spec(scenario)?;
     let ctx = CampaignContext::new(scenario)?;
+    let created = !opts.session.exists();
     create_session_dir(&opts.session)?;
+    let console = &opts.console;
+    let clock = WallClock::start_now();
+    let started = Instant::now();
+    let mut client = match connect(spec, clock) {
+        Ok(c) => c,
+        Err(e) => {
+            // Nothing happened: leave no trace of a session that never started.
+            if created {
+                let _ = std::fs::remove_dir(&opts.session);
+            }
+            return Err(e);
+        }
+    };
     if let Some(src) = &scenario.source {
         std::fs::copy(src, opts.session.join("scenario.toml"))
             .with_context(|| format!("copying {} into the session", src.display()))?;
     }
-    let console = &opts.console;
-    let clock = WallClock::start_now();
-    let started = Instant::now();
-    let mut client = connect(spec, clock)?;
     let preflight = run_preflight(&mut client, spec, scenario, &ctx);
     console.borrow_mut().say(&format!(
         "preflight ({}):\n{}",

@@ -658,3 +658,105 @@ fn bad_deployment_input_is_refused_before_anything_moves() {
         "cannot connect to 127.0.0.1:1",
     );
 }
+
+#[test]
+fn a_safety_stop_leaves_the_arm_stopped_until_the_operator_decides() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    // The shipped scenario, waiting for the operator after a safety stop.
+    let wait = dir.path().join("wait.toml");
+    let shipped = std::fs::read_to_string(scenario()).unwrap();
+    assert!(shipped.contains("after_safety_stop = \"continue\""));
+    std::fs::write(
+        &wait,
+        shipped.replace(
+            "after_safety_stop = \"continue\"",
+            "after_safety_stop = \"wait\"",
+        ),
+    )
+    .unwrap();
+    let wait = wait.display().to_string();
+    // The controller reports a system error 16 s after connecting: mid-way through trial 0.
+    let report = dir.path().join("serve.json");
+    let served = Served::start(&wait, &["--error-after-s", "16"], &report);
+    let session = dir.path().join("session");
+    let mut args: Vec<String> = vec!["run".into(), wait];
+    args.extend(served.args());
+    args.extend([
+        "--session".into(),
+        session.display().to_string(),
+        "--no-store".into(),
+    ]);
+    let o = run_typing(&args, "later\nabort\n");
+    let stderr = text(&o.stderr);
+    assert!(!o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("trial 0 ended on a safety stop") && stderr.contains("the arm is stopped"),
+        "{stderr}"
+    );
+    assert_eq!(
+        stderr.matches("type \"resume\" to go on").count(),
+        2,
+        "asked until it got an answer it knows:\n{stderr}"
+    );
+    let results = read_json(&session.join("results.json"));
+    let reason = results["partial"]["reason"].as_str().unwrap().to_string();
+    assert!(
+        reason.contains("safety stop") && reason.contains("session ended"),
+        "{reason}"
+    );
+    assert!(!session.join("trial-001").exists());
+    // On the controller: the loop's stop, and no motion command after it (trial 0's approach
+    // was two joint moves and one line).
+    let served_report = served.stop(&report);
+    let s = &served_report["served"];
+    assert_eq!(s["stops"], serde_json::json!(["Emergency"]), "{s}");
+    assert_eq!(s["movej_goals_rad"].as_array().unwrap().len(), 2, "{s}");
+    assert_eq!(s["movel_goals"], 1, "{s}");
+}
+
+#[test]
+fn with_on_link_loss_reconnect_the_session_connects_again_and_goes_on() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("reconnect.toml");
+    let shipped = std::fs::read_to_string(scenario()).unwrap();
+    assert!(shipped.contains("on_link_loss = \"abort\""));
+    std::fs::write(
+        &file,
+        shipped.replace("on_link_loss = \"abort\"", "on_link_loss = \"reconnect\""),
+    )
+    .unwrap();
+    let file = file.display().to_string();
+    // Every connection is cut 16 s after it was made: a few seconds into each trial.
+    let served = Served::start(
+        &file,
+        &["--disconnect-after-s", "16"],
+        &dir.path().join("serve.json"),
+    );
+    let session = dir.path().join("session");
+    let mut args: Vec<String> = vec!["run".into(), file];
+    args.extend(served.args());
+    args.extend([
+        "--session".into(),
+        session.display().to_string(),
+        "--no-store".into(),
+    ]);
+    let o = run(&args);
+    let stderr = text(&o.stderr);
+    assert!(
+        stderr.contains("reconnecting (on_link_loss = \"reconnect\")"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("preflight after reconnecting"), "{stderr}");
+    // Both trials ran, each cut short by its connection's cut; the last cut ends the session.
+    let results = read_json(&session.join("results.json"));
+    let trials = results["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 2, "{}", results["partial"]);
+    for t in trials {
+        let end = t["outcome"]["end"].to_string();
+        assert!(end.contains("link lost") || end.contains("arm"), "{end}");
+    }
+    assert!(!o.status.success());
+    assert!(session.join("trial-001/log.jsonl").is_file());
+}

@@ -134,3 +134,39 @@ fn emergency_stop_is_faster_than_slow_stop() {
     let fast = stop_time(StopKind::Emergency);
     assert!(fast < 0.3 * slow, "emergency {fast} s vs slow {slow} s");
 }
+
+#[test]
+fn a_stopped_arm_resumes_only_once_at_rest_and_holds_where_it_stopped() {
+    let twin = share(twin_with(Box::new(NoContact), ideal_config(), 4));
+    twin.borrow_mut().set_joint_positions(&home()).unwrap();
+    let (mut arm, _, mut clock) = ports(&twin);
+    let mut target = home();
+    for k in 1..=20 {
+        target[0] += 8f64.to_radians();
+        arm.stream_joint_target(&target).unwrap();
+        clock.wait_until(k as f64 * 0.05).unwrap();
+    }
+    arm.stop(StopKind::Slow).unwrap();
+    // Still braking: refused, naming why.
+    match arm.resume() {
+        Err(PortError::Rejected { detail, .. }) => assert!(detail.contains("braking"), "{detail}"),
+        other => panic!("expected a refusal while braking, got {other:?}"),
+    }
+    clock.wait_until(clock.now_s() + 3.0).unwrap();
+    let q_stop = arm.read_state().unwrap().joint_positions_rad;
+    arm.resume().unwrap();
+    // Holding where it stopped, at rest, and taking frames again; the stop stays on record.
+    clock.wait_until(clock.now_s() + 0.5).unwrap();
+    let s = arm.read_state().unwrap();
+    for (a, b) in s.joint_positions_rad.iter().zip(&q_stop) {
+        assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+    }
+    let mut t = q_stop;
+    t[0] -= 0.05;
+    arm.stream_joint_target(&t).unwrap();
+    clock.wait_until(clock.now_s() + 1.0).unwrap();
+    assert!((arm.read_state().unwrap().joint_positions_rad[0] - t[0]).abs() < 1e-6);
+    assert_eq!(twin.borrow().last_stop_kind(), Some(StopKind::Slow));
+    // Resuming an arm that is not stopped changes nothing.
+    arm.resume().unwrap();
+}

@@ -541,22 +541,23 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
             let why = format!("trial {index} ended on a safety stop ({rule}); the arm is stopped");
             console.borrow_mut().say(&why);
             info.notes.push(why.clone());
-            let go_on = match spec.after_safety_stop {
-                AfterSafetyStop::Continue => true,
-                AfterSafetyStop::Abort => false,
-                AfterSafetyStop::Wait => loop {
-                    match console
+            let last = index + 1 == opts.trials;
+            let go_on = !last
+                && match spec.after_safety_stop {
+                    AfterSafetyStop::Continue => true,
+                    AfterSafetyStop::Abort => false,
+                    AfterSafetyStop::Wait => operator_resumes(console),
+                };
+            if go_on {
+                info.notes
+                    .push(format!("resumed after the safety stop of trial {index}"));
+                // A controller error that ended the trial must be cleared before the arm moves.
+                if let Err(e) = shared.borrow_mut().clear_system_errors() {
+                    console
                         .borrow_mut()
-                        .ask("  type \"resume\" to go on with the next trial, \"abort\" to end:")
-                        .as_deref()
-                    {
-                        Some("resume") => break true,
-                        Some("abort") | None => break false,
-                        Some(_) => {}
-                    }
-                },
-            };
-            if !go_on {
+                        .say(&format!("clearing the controller's errors: {e}"));
+                }
+            } else if !last {
                 ending = Some(Ending::Partial(format!("{why}; session ended")));
                 break;
             }
@@ -573,6 +574,19 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
         results,
         preflight_passed: true,
     })
+}
+
+/// After a safety stop: the arm stays stopped until the operator types `resume` (or `abort`, or
+/// the input ends).
+fn operator_resumes(console: &SharedConsole) -> bool {
+    let prompt = "  type \"resume\" to go on with the next trial, \"abort\" to end:";
+    loop {
+        match console.borrow_mut().ask(prompt).as_deref() {
+            Some("resume") => return true,
+            Some("abort") | None => return false,
+            Some(_) => {}
+        }
+    }
 }
 
 /// Connects again after a lost link; preflight runs again, and a failure ends the session.

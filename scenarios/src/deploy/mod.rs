@@ -10,14 +10,18 @@
 //! - [`judges`]: goals without ground truth: the served twin, the operator, or a recording.
 //! - [`session`]: the recorded session, flushed every second; [`dataset`]: its trials as
 //!   world-model trajectories.
+//! - [`ports`]: a trial's imager, judge, observer and policy on hardware; [`approach`]: the
+//!   move to each trial's start pose.
 //! - [`run`]: the session's order of stages.
 //! - [`label`]: verdicts given afterwards for a session recorded with `[judge] kind = "record"`.
 
+pub mod approach;
 pub mod config;
 pub mod dataset;
 pub mod info;
 pub mod judges;
 pub mod label;
+pub mod ports;
 pub mod preflight;
 pub mod run;
 pub mod session;

@@ -6,31 +6,26 @@
 //! there with the probe lifted, wait for the operator, run the loop (recording as it goes),
 //! record the trial, and decide what comes next after a safety stop or a lost link.
 
-use std::cell::RefCell;
 use std::path::PathBuf;
 use std::rc::Rc;
 use std::time::Instant;
 
 use anyhow::{anyhow, bail, Context, Result};
-use controllers::episode::{run_episode, EndReason, EpisodeObserver, EpisodePorts, TickRecord};
-use controllers::safety::SafetyEvent;
-use controllers::seed::stream_seed;
-use controllers::{Decision, Frame, Imager};
-use drivers::realman::{RealmanClient, SharedClient};
-use drivers::station::{ServedImager, ServedJudge, StationClient, StationClientConfig};
+use controllers::episode::{run_episode, EndReason, EpisodeObserver, EpisodePorts};
+use drivers::realman::RealmanClient;
 use drivers::WallClock;
-use nalgebra::Translation3;
-use robot_models::{FrameId, IkOptions};
 
-use super::config::{AfterSafetyStop, BetweenTrials, JudgeSpec, OnLinkLoss, RealmanSpec};
+use super::approach::move_to_start;
+use super::config::{AfterSafetyStop, BetweenTrials, OnLinkLoss, RealmanSpec};
 use super::info::DeploymentInfo;
-use super::judges::{SessionJudge, SharedConsole, Verdicts};
+use super::judges::SharedConsole;
+use super::ports::{trial_kit, SharedRecorder, TrialKit};
 use super::preflight::{run_preflight, PreflightReport};
-use super::session::{create_session_dir, write_json_atomic, LastFrame, TrialRecorder};
+use super::session::{create_session_dir, write_json_atomic};
 use crate::campaign::{ResultsHeader, SafetyParams};
 use crate::report::{CampaignResults, PartialRun, TrialRecord};
-use crate::scenario::{ArmSpec, ImagerSpec, Scenario};
-use crate::trial::{build_policy, build_world, CampaignContext, LoopParts};
+use crate::scenario::{ArmSpec, Scenario};
+use crate::trial::{build_world, CampaignContext, LoopParts};
 
 /// How to run a session.
 pub struct DeployOptions<'a> {
@@ -74,200 +69,6 @@ pub fn preflight_only(scenario: &Scenario) -> Result<PreflightReport> {
     let report = run_preflight(&mut client, spec, scenario, &ctx);
     client.close();
     Ok(report)
-}
-
-/// The station of the served twin, where the scenario reads frames or verdicts from it.
-fn station(spec: &RealmanSpec) -> Result<StationClient> {
-    let addr = spec
-        .station
-        .as_deref()
-        .ok_or_else(|| anyhow!("[arm] station: the served imager and judge need the served twin's station address (serve-rm65 prints it)"))?;
-    StationClient::connect(addr, StationClientConfig::default())
-        .map_err(|e| anyhow!("[arm] station = \"{addr}\": {e}"))
-}
-
-/// The imager of a trial on hardware.
-fn hardware_imager(
-    scenario: &Scenario,
-    served: Option<ServedImager<WallClock>>,
-    clock: WallClock,
-) -> Result<Box<dyn Imager>> {
-    Ok(match &scenario.imager {
-        ImagerSpec::Served => Box::new(
-            served.ok_or_else(|| anyhow!("[imager] kind = \"served\": no station connection"))?,
-        ),
-        ImagerSpec::Replay { clip, capture } => {
-            let dir = scenario.base_dir.join(clip);
-            Box::new(
-                drivers::imaging::replay_imager(&dir, clock, capture.clone())
-                    .map_err(|e| anyhow!("[imager] clip = {}: {e}", dir.display()))?,
-            )
-        }
-        ImagerSpec::V4l2 {
-            device,
-            width,
-            height,
-            capture,
-        } => v4l2_imager(device, *width, *height, capture, clock)?,
-        other => bail!(
-            "[imager] kind = \"{}\" needs the in-process twin; on a real arm use served, replay or v4l2",
-            other.label()
-        ),
-    })
-}
-
-#[cfg(feature = "v4l2")]
-fn v4l2_imager(
-    device: &str,
-    width: Option<u32>,
-    height: Option<u32>,
-    capture: &drivers::imaging::CaptureConfig,
-    clock: WallClock,
-) -> Result<Box<dyn Imager>> {
-    let config = drivers::imaging::v4l2::V4l2Config {
-        device: device.to_string(),
-        size: width.zip(height),
-        ..Default::default()
-    };
-    let source = drivers::imaging::v4l2::V4l2Source::open(config, clock)
-        .map_err(|e| anyhow!("[imager] device = \"{device}\": {e}"))?;
-    Ok(Box::new(
-        drivers::imaging::FramePipeline::new(source, clock, capture.clone())
-            .map_err(|e| anyhow!("[imager]: {e}"))?,
-    ))
-}
-
-#[cfg(not(feature = "v4l2"))]
-fn v4l2_imager(
-    device: &str,
-    _width: Option<u32>,
-    _height: Option<u32>,
-    _capture: &drivers::imaging::CaptureConfig,
-    _clock: WallClock,
-) -> Result<Box<dyn Imager>> {
-    bail!("[imager] kind = \"v4l2\" (device = \"{device}\"): this build has no V4L2 support; build with `--features v4l2` (needs libv4l-dev)")
-}
-
-/// The verdicts of a trial.
-fn verdicts(
-    scenario: &Scenario,
-    served: Option<ServedJudge>,
-    console: &SharedConsole,
-) -> Result<Verdicts> {
-    Ok(match &scenario.judge {
-        JudgeSpec::Served => Verdicts::Served(
-            served.ok_or_else(|| anyhow!("[judge] kind = \"served\": no station connection"))?,
-        ),
-        JudgeSpec::Operator => Verdicts::Operator(console.clone()),
-        JudgeSpec::Record => Verdicts::Record,
-        JudgeSpec::Phantom => bail!("[judge] kind = \"phantom\" needs the in-process twin; on a real arm use served, operator or record"),
-    })
-}
-
-/// Between trials: back the probe off along its axis, move to the start pose lifted by the same
-/// distance at the approach speed, then straight down onto the start pose (which the plan put
-/// `[start] lift_mm` off the skin). Joint moves end exactly on the planned joints.
-fn move_to_start(
-    client: &SharedClient,
-    ctx: &CampaignContext,
-    spec: &RealmanSpec,
-    start_q: &[f64; 6],
-) -> Result<()> {
-    let mut c = client.borrow_mut();
-    let speed = spec.approach_speed_percent;
-    // Generous: the slowest move at 1 % of the joint speed limits across the whole range.
-    const MOVE_TIMEOUT_S: f64 = 120.0;
-    let lift = Translation3::new(0.0, 0.0, -spec.retract_mm * 1e-3);
-    let here = c
-        .read_arm_state()
-        .map_err(|e| anyhow!("reading the arm before moving: {e}"))?;
-    if spec.retract_mm > 0.0 {
-        let back = here.tcp_pose * lift;
-        // The loop ends on a stop; the controller takes the move once the arm is at rest.
-        let mut tries = 0;
-        loop {
-            match c.move_linear(&back, speed) {
-                Ok(_) => break,
-                Err(e) if tries < 30 && e.to_string().contains("braking") => {
-                    tries += 1;
-                    std::thread::sleep(std::time::Duration::from_millis(100));
-                }
-                Err(e) => bail!("backing the probe off by {} mm: {e}", spec.retract_mm),
-            }
-        }
-        c.wait_arrival(MOVE_TIMEOUT_S)
-            .map_err(|e| anyhow!("backing the probe off by {} mm: {e}", spec.retract_mm))?;
-    }
-    let start_pose = ctx.model.fk(start_q, FrameId::Probe);
-    let above = start_pose * lift;
-    let above_q = ctx
-        .model
-        .ik(&above, FrameId::Probe, start_q, &IkOptions::default())
-        .map_err(|e| anyhow!("the pose {} mm above the start: {e}", spec.retract_mm))?
-        .q_rad;
-    for (what, q) in [
-        ("above the start pose", above_q),
-        ("onto the start pose", *start_q),
-    ] {
-        c.move_joints(&q, speed)
-            .and_then(|_| c.wait_arrival(MOVE_TIMEOUT_S))
-            .map_err(|e| anyhow!("moving {what}: {e}"))?;
-    }
-    Ok(())
-}
-
-/// The recorder as the loop's observer (the judge holds it too, to record stops).
-struct SharedRecorder(Rc<RefCell<TrialRecorder>>);
-
-impl EpisodeObserver for SharedRecorder {
-    fn wants_frames(&self) -> bool {
-        true
-    }
-    fn on_tick(&mut self, tick: &TickRecord<'_>) {
-        self.0.borrow_mut().on_tick(tick)
-    }
-    fn on_frame(&mut self, frame: &Frame, goal_index: usize) {
-        self.0.borrow_mut().on_frame(frame, goal_index)
-    }
-    fn on_decision(&mut self, time_s: f64, step: u64, d: &Decision, goal_index: usize) {
-        self.0.borrow_mut().on_decision(time_s, step, d, goal_index)
-    }
-    fn on_safety_event(&mut self, event: &SafetyEvent) {
-        self.0.borrow_mut().on_safety_event(event)
-    }
-}
-
-/// The policy with the operator's Ctrl-C in it: on a real arm an interrupt must end the trial
-/// at the next decision (the loop then stops the arm and lifts the probe off), not after it.
-struct Interruptible(Box<dyn controllers::Policy>);
-
-impl controllers::Policy for Interruptible {
-    fn reset(&mut self) {
-        self.0.reset()
-    }
-    fn decide(
-        &mut self,
-        obs: &controllers::Observation<'_>,
-    ) -> Result<Decision, controllers::PortError> {
-        if crate::interrupt::requested() {
-            return Err(controllers::PortError::Other {
-                port: "operator",
-                detail: "interrupted (Ctrl-C or SIGTERM)".into(),
-            });
-        }
-        self.0.decide(obs)
-    }
-    fn wants_ground_truth(&self) -> bool {
-        self.0.wants_ground_truth()
-    }
-    fn wants_images(&self) -> bool {
-        self.0.wants_images()
-    }
-}
-
-/// Why a session ends early.
-enum Ending {
-    Partial(String),
 }
 
 /// Runs the session. Bad settings, an unusable session folder, a failed connection and a failed
@@ -352,18 +153,18 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
     let setup = parts.setup(&ctx, scenario);
     let mut trials: Vec<TrialRecord> = Vec::new();
     let mut dataset_ids: Vec<String> = Vec::new();
-    let mut ending: Option<Ending> = None;
+    // Why the session ended early, if it did.
+    let mut ending: Option<String> = None;
     crate::interrupt::install();
     for index in 0..opts.trials {
         if crate::interrupt::requested() {
-            ending = Some(Ending::Partial(
-                "interrupted by a signal (Ctrl-C or SIGTERM)".into(),
-            ));
+            ending = Some("interrupted by a signal (Ctrl-C or SIGTERM)".into());
             break;
         }
         // The plan: the trial's start pose from the scenario's model of the subject and its
         // seed, exactly as the twin campaign draws it (the planning twin is never run).
-        let world = build_world(&ctx, scenario, index, opts.seed)?;
+        let world = build_world(&ctx, scenario, index, opts.seed)
+            .with_context(|| format!("trial {index}: planning its start pose"))?;
         let start_q = world.twin.borrow().joint_positions();
         if let Err(e) = move_to_start(&shared, &ctx, spec, &start_q) {
             let lost = shared.borrow().link_lost().map(str::to_string);
@@ -379,7 +180,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
                 }
                 _ => {}
             }
-            ending = Some(Ending::Partial(why));
+            ending = Some(why);
             break;
         }
         if spec.between_trials == BetweenTrials::Wait {
@@ -390,48 +191,30 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
             if matches!(answer.as_deref(), Some("abort") | None) {
                 info.notes
                     .push(format!("operator ended the session before trial {index}"));
-                ending = Some(Ending::Partial(format!(
-                    "ended by the operator before trial {index}"
-                )));
+                ending = Some(format!("ended by the operator before trial {index}"));
                 break;
             }
         }
-        shared
+        let kit = shared
             .borrow_mut()
             .begin_trial()
-            .map_err(|e| anyhow!("trial {index}: re-enabling the arm: {e}"))?;
-        let last_frame: LastFrame = Rc::new(RefCell::new(None));
-        let recorder = Rc::new(RefCell::new(TrialRecorder::create(
-            &opts.session,
-            index,
-            last_frame.clone(),
-            world.base_from_phantom,
-        )?));
-        // One station connection per trial carries both served ports (it serves one client).
-        let uses_station =
-            scenario.imager == ImagerSpec::Served || scenario.judge == JudgeSpec::Served;
-        let (served_imager, served_judge) = match uses_station {
-            true => {
-                let (i, j) = station(spec)?.split(clock);
-                (Some(i), Some(j))
+            .map_err(|e| anyhow!("re-enabling the arm: {e}"))
+            .and_then(|()| trial_kit(scenario, spec, &ctx, &opts.session, console, &world, clock));
+        let TrialKit {
+            recorder,
+            mut imager,
+            mut judge,
+            mut policy,
+        } = match kit {
+            Ok(k) => k,
+            Err(e) => {
+                let why = format!("trial {index}: {e:#}");
+                console.borrow_mut().say(&why);
+                info.notes.push(why.clone());
+                ending = Some(why);
+                break;
             }
-            false => (None, None),
         };
-        let mut imager = hardware_imager(scenario, served_imager, clock)?;
-        let mut judge = SessionJudge::new(
-            verdicts(scenario, served_judge, console)?,
-            recorder.clone(),
-            last_frame,
-            clock,
-            index,
-            ctx.goal_names.clone(),
-        );
-        let mut policy = Interruptible(build_policy(
-            &scenario.policy,
-            &ctx,
-            None,
-            stream_seed(world.seed, "policy"),
-        )?);
         let mut loop_clock = clock;
         let mut session_log = SharedRecorder(recorder.clone());
         let probe = phantoms::render::ProbeConfig::default();
@@ -482,7 +265,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
                 recorder.abandon(&e.to_string());
                 let why = format!("trial {index} could not run: {e}");
                 info.notes.push(why.clone());
-                ending = Some(Ending::Partial(why));
+                ending = Some(why);
                 break;
             }
         };
@@ -534,7 +317,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
                     continue;
                 }
             }
-            ending = Some(Ending::Partial(why));
+            ending = Some(why);
             break;
         }
         if let EndReason::SafetyStop { rule } = &end {
@@ -558,13 +341,13 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
                         .say(&format!("clearing the controller's errors: {e}"));
                 }
             } else if !last {
-                ending = Some(Ending::Partial(format!("{why}; session ended")));
+                ending = Some(format!("{why}; session ended"));
                 break;
             }
         }
     }
     shared.borrow_mut().end_streaming();
-    let partial = ending.map(|Ending::Partial(reason)| PartialRun {
+    let partial = ending.map(|reason| PartialRun {
         trials_requested: opts.trials,
         trials_finished: trials.len() as u32,
         reason,

@@ -244,6 +244,48 @@ fn a_session_through_the_served_twin_matches_the_direct_twin() {
         assert!(session.join(shown).is_file(), "{shown}");
         assert!(trial.join("trial.json").is_file());
     }
+    // A recorded clip replays as a session's images: a short session on trial 0's clip (random
+    // motion, every stop accepted) sees the recorded frames, byte for byte.
+    let clip = session.join("trial-000/clip");
+    let replay = dir.path().join("replay.toml");
+    std::fs::write(
+        &replay,
+        format!(
+            "name = \"carotid_replay\"\ntask = \"carotid\"\ntrials = 1\nseed = 3\nsubjects = [\"s04\"]\n\
+             [arm]\ndriver = \"realman\"\naddr = \"127.0.0.1:1\"\napproach_speed_percent = 30\n\
+             between_trials = \"continue\"\n[imager]\nkind = \"replay\"\nclip = \"{}\"\n\
+             [judge]\nkind = \"record\"\n[policy]\nkind = \"random\"\nstop_probability = 0.0\n\
+             [episode]\nmax_time_s = 4.0\n",
+            clip.display()
+        ),
+    )
+    .unwrap();
+    let replayed = dir.path().join("replayed");
+    let o = run(&[
+        "run".into(),
+        replay.display().to_string(),
+        "--arm-addr".into(),
+        served.addr.clone(),
+        "--session".into(),
+        replayed.display().to_string(),
+        "--no-store".into(),
+    ]);
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        text(&o.stdout),
+        text(&o.stderr)
+    );
+    let seen = replayed.join("trial-000/clip/frames");
+    let first = std::fs::read(seen.join("000000.png")).expect("a replayed frame was recorded");
+    let recorded: Vec<Vec<u8>> = std::fs::read_dir(clip.join("frames"))
+        .unwrap()
+        .map(|e| std::fs::read(e.unwrap().path()).unwrap())
+        .collect();
+    assert!(
+        recorded.contains(&first),
+        "the replayed session's first frame is one of the clip's"
+    );
     // Every trial is also a world-model trajectory, loadable as a dataset.
     let info = cli_support::succeeds(&[
         "dataset",

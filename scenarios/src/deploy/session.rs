@@ -9,8 +9,8 @@
 //!   trial-000/
 //!     log.jsonl          one line per control tick (pose, joints, wrench, normal force),
 //!                        decision, safety event and stop, in loop time
-//!     clip/frames.csv    every frame the loop captured, in the replay format
-//!     clip/frames/*.png  (`[imager] kind = "replay", clip = "SESSION/trial-000/clip"`)
+//!     clip/frames.csv    every frame the loop captured, in the replay format, timed from the
+//!     clip/frames/*.png  trial's first frame (`[imager] kind = "replay", clip = ".../clip"`)
 //!     stops.jsonl        each stop of the policy: goal, frame, verdict and who gave it
 //!     trial.json         the trial's record, when it ended
 //!   dataset/             every finished trial as a world-model trajectory (`deploy::dataset`;
@@ -153,6 +153,9 @@ pub struct TrialRecorder {
     trajectory: super::dataset::TrajectoryCollector,
     /// `(goal, loop time)` of every stop the judge accepted.
     accepted: Vec<(usize, f64)>,
+    /// Loop time of the trial's first frame: the clip's times count from it, so that it replays
+    /// from the start of a trial (`[imager] kind = "replay"`).
+    clip_t0_s: Option<f64>,
 }
 
 fn pose7(p: &nalgebra::Isometry3<f64>) -> [f64; 7] {
@@ -198,6 +201,7 @@ impl TrialRecorder {
             unsynced: Vec::new(),
             trajectory: super::dataset::TrajectoryCollector::new(base_from_phantom),
             accepted: Vec::new(),
+            clip_t0_s: None,
         })
     }
 
@@ -333,13 +337,19 @@ impl EpisodeObserver for TrialRecorder {
     fn on_frame(&mut self, frame: &Frame, goal_index: usize) {
         *self.last_frame.borrow_mut() = Some(frame.clone());
         self.trajectory.on_frame(frame);
+        let t0 = *self.clip_t0_s.get_or_insert(frame.time_s);
+        let rebased = Frame {
+            time_s: frame.time_s - t0,
+            ..frame.clone()
+        };
         if let Some(c) = self.clip.as_mut() {
-            if let Err(e) = c.push(frame) {
+            match c.push(&rebased) {
+                Ok(path) => self.unsynced.push(path),
                 // A frame out of order (a replayed clip restarting) is skipped, not fatal.
-                tracing::warn!(
+                Err(e) => tracing::warn!(
                     "session clip: frame at {:.3} s not recorded: {e}",
                     frame.time_s
-                );
+                ),
             }
         }
         self.line(json!({"kind": "frame", "t": num(frame.time_s), "goal": goal_index}));

@@ -337,7 +337,8 @@ fn a_link_cut_mid_trial_ends_the_session_safely_and_keeps_what_was_recorded() {
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("serve.json");
     // Preflight takes ~2.5 s and the move to the start ~9 s; the first trial ~20 s after that.
-    let served = Served::start(&scenario(), &["--disconnect-after-s", "22"], &report);
+    // The cut at 24 s leaves room for a machine that runs the twin up to ~1.5x slower.
+    let served = Served::start(&scenario(), &["--disconnect-after-s", "24"], &report);
     let session = dir.path().join("session");
     let mut args: Vec<String> = vec!["run".into(), scenario()];
     args.extend(served.args());
@@ -718,9 +719,9 @@ fn a_safety_stop_leaves_the_arm_stopped_until_the_operator_decides() {
     )
     .unwrap();
     let wait = wait.display().to_string();
-    // The controller reports a system error 16 s after connecting: mid-way through trial 0.
+    // The controller reports a system error 18 s after connecting: early in trial 0.
     let report = dir.path().join("serve.json");
-    let served = Served::start(&wait, &["--error-after-s", "16"], &report);
+    let served = Served::start(&wait, &["--error-after-s", "18"], &report);
     let session = dir.path().join("session");
     let mut args: Vec<String> = vec!["run".into(), wait];
     args.extend(served.args());
@@ -770,10 +771,10 @@ fn with_on_link_loss_reconnect_the_session_connects_again_and_goes_on() {
     )
     .unwrap();
     let file = file.display().to_string();
-    // Every connection is cut 16 s after it was made: a few seconds into each trial.
+    // Every connection is cut 18 s after it was made: a few seconds into each trial.
     let served = Served::start(
         &file,
-        &["--disconnect-after-s", "16"],
+        &["--disconnect-after-s", "18"],
         &dir.path().join("serve.json"),
     );
     let session = dir.path().join("session");

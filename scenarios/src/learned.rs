@@ -19,6 +19,7 @@ use worldmodel::imager::{
 use worldmodel::policy::{
     LatentEncoder, LearnedPolicy, LearnedPolicyOptions, PolicyError, PolicyModel,
 };
+use worldmodel::torchscript::{TorchScriptOptions, TorchScriptPolicy};
 use worldmodel::visual::{VisualModel, VisualPolicy, VisualPolicyOptions};
 use worldmodel::world_model::WorldModel;
 
@@ -33,6 +34,8 @@ pub struct LearnedAssets {
     pub policy: Option<LearnedPolicyFiles>,
     /// The visual policy's checkpoint (`kind = "visual"`, or a baseline with a learned part).
     pub visual: Option<PathBuf>,
+    /// A TorchScript policy's module and how to call it (`kind = "torchscript"`).
+    pub torchscript: Option<(PathBuf, TorchScriptOptions)>,
 }
 
 pub struct LearnedPolicyFiles {
@@ -136,7 +139,36 @@ impl LearnedAssets {
             }
             assets.visual = Some(path);
         }
+        if let PolicySpec::Torchscript {
+            file,
+            context_frames,
+            image_px,
+            stop_threshold,
+        } = &scenario.policy
+        {
+            tch::set_num_threads(1);
+            let path = scenario.resolve(file);
+            let options = TorchScriptOptions {
+                context_frames: *context_frames,
+                image_px: *image_px,
+                stop_threshold: *stop_threshold,
+            };
+            // Load and call it once here: a module off the interface fails before any trial.
+            TorchScriptPolicy::load(&path, options).context("policy.file")?;
+            assets.torchscript = Some((path, options));
+        }
         Ok(assets)
+    }
+
+    /// A fresh TorchScript policy for one trial (its own module: trials run on their own
+    /// threads).
+    pub fn torchscript_policy(&self) -> Result<Box<dyn Policy>> {
+        let Some((path, options)) = &self.torchscript else {
+            anyhow::bail!("policy kind = \"torchscript\" but no module was loaded");
+        };
+        Ok(Box::new(
+            TorchScriptPolicy::load(path, *options).context("policy.file")?,
+        ))
     }
 
     /// A fresh visual policy for one trial (its own copy of the weights), checked against the

@@ -147,6 +147,19 @@ pub enum PolicySpec {
     /// Greedy descent of the goal's distance over the action primitives (`controllers::descent`):
     /// the labeller the visual policy learns from. Privileged (phantom ground truth; twin only).
     Descent(DescentExpertConfig),
+    /// A TorchScript module (`torch.jit.trace` / `torch.jit.script` of a PyTorch policy, saved
+    /// with `.save`), called on the documented inputs (`worldmodel::torchscript`): the `K`
+    /// newest frames at `image_px`, the motions between them, the goal index. Relative to the
+    /// scenario file.
+    Torchscript {
+        file: PathBuf,
+        #[serde(default = "default_torchscript_context")]
+        context_frames: usize,
+        #[serde(default = "default_torchscript_px")]
+        image_px: usize,
+        #[serde(default = "default_stop_threshold")]
+        stop_threshold: f64,
+    },
     /// The visual policy (`sonotwin train visual`): a CNN on the B-mode pixels, its measured
     /// motion and the goal index. Its checkpoint is relative to the scenario file.
     Visual {
@@ -228,6 +241,7 @@ impl PolicySpec {
             PolicySpec::Adversarial { adversary } => format!("adversary {adversary:?}"),
             PolicySpec::Descent(_) => "descent expert".into(),
             PolicySpec::Visual { .. } => "visual (learned)".into(),
+            PolicySpec::Torchscript { file, .. } => format!("torchscript {}", file.display()),
             PolicySpec::Baseline { motion, stop, .. } => {
                 let m = match motion {
                     MotionSource::Random => "random motion",
@@ -255,6 +269,14 @@ impl PolicySpec {
             _ => false,
         }
     }
+}
+
+fn default_torchscript_context() -> usize {
+    4
+}
+
+fn default_torchscript_px() -> usize {
+    64
 }
 
 fn default_stop_threshold() -> f64 {
@@ -712,6 +734,7 @@ impl Scenario {
     pub fn checkpoint_files(&self) -> Vec<PathBuf> {
         let mut files: Vec<&Path> = match &self.policy {
             PolicySpec::Visual { checkpoint, .. } => vec![checkpoint],
+            PolicySpec::Torchscript { file, .. } => vec![file],
             PolicySpec::Baseline {
                 checkpoint: Some(c),
                 ..

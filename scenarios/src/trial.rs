@@ -284,6 +284,7 @@ pub fn build_policy(
         }
         PolicySpec::Adversarial { adversary } => Box::new(AdversarialPolicy::new(*adversary, seed)),
         PolicySpec::Learned { .. } => ctx.learned.policy(seed)?,
+        PolicySpec::Torchscript { .. } => ctx.learned.torchscript_policy()?,
         PolicySpec::Descent(cfg) => Box::new(DescentExpert::new(
             cfg.clone(),
             calibration.clone(),

@@ -14,6 +14,7 @@ pub mod lpips;
 pub mod metrics;
 pub mod pipeline;
 pub mod seeded;
+pub mod torchscript;
 pub mod train;
 pub mod vae;
 pub mod world_model;

@@ -82,6 +82,18 @@ impl Served {
         }
     }
 
+    /// `run SCENARIO` against this twin, recording into `session`, storing nothing.
+    fn run_args(&self, scenario: &str, session: &Path) -> Vec<String> {
+        let mut args: Vec<String> = vec!["run".into(), scenario.into()];
+        args.extend(self.args());
+        args.extend([
+            "--session".into(),
+            session.display().to_string(),
+            "--no-store".into(),
+        ]);
+        args
+    }
+
     fn args(&self) -> [String; 4] {
         [
             "--arm-addr".into(),
@@ -340,13 +352,7 @@ fn a_link_cut_mid_trial_ends_the_session_safely_and_keeps_what_was_recorded() {
     // The cut at 24 s leaves room for a machine that runs the twin up to ~1.5x slower.
     let served = Served::start(&scenario(), &["--disconnect-after-s", "24"], &report);
     let session = dir.path().join("session");
-    let mut args: Vec<String> = vec!["run".into(), scenario()];
-    args.extend(served.args());
-    args.extend([
-        "--session".into(),
-        session.display().to_string(),
-        "--no-store".into(),
-    ]);
+    let args = served.run_args(&scenario(), &session);
     let started = Instant::now();
     let o = run(&args);
     let (stdout, stderr) = (text(&o.stdout), text(&o.stderr));
@@ -585,13 +591,7 @@ fn the_operator_judges_at_the_terminal_and_a_recorded_session_is_labelled_afterw
     // Recorded: every stop accepted (two stops finish the carotid protocol), labelled later.
     let record = judged_scenario(dir.path(), "record");
     let session = dir.path().join("record-session");
-    let mut args: Vec<String> = vec!["run".into(), record];
-    args.extend(served.args());
-    args.extend([
-        "--session".into(),
-        session.display().to_string(),
-        "--no-store".into(),
-    ]);
+    let args = served.run_args(&record, &session);
     let o = run(&args);
     assert!(
         o.status.success(),
@@ -723,13 +723,7 @@ fn a_safety_stop_leaves_the_arm_stopped_until_the_operator_decides() {
     let report = dir.path().join("serve.json");
     let served = Served::start(&wait, &["--error-after-s", "18"], &report);
     let session = dir.path().join("session");
-    let mut args: Vec<String> = vec!["run".into(), wait];
-    args.extend(served.args());
-    args.extend([
-        "--session".into(),
-        session.display().to_string(),
-        "--no-store".into(),
-    ]);
+    let args = served.run_args(&wait, &session);
     let o = run_typing(&args, "later\nabort\n");
     let stderr = text(&o.stderr);
     assert!(!o.status.success(), "{stderr}");
@@ -778,13 +772,7 @@ fn with_on_link_loss_reconnect_the_session_connects_again_and_goes_on() {
         &dir.path().join("serve.json"),
     );
     let session = dir.path().join("session");
-    let mut args: Vec<String> = vec!["run".into(), file];
-    args.extend(served.args());
-    args.extend([
-        "--session".into(),
-        session.display().to_string(),
-        "--no-store".into(),
-    ]);
+    let args = served.run_args(&file, &session);
     let o = run(&args);
     let stderr = text(&o.stderr);
     assert!(

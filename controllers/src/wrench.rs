@@ -22,6 +22,18 @@ impl Wrench {
     }
 
     /// `[fx, fy, fz, tx, ty, tz]`.
+    /// `[fx, fy, fz, tx, ty, tz]`, as files and JSON store it.
+    pub fn to_array(&self) -> [f64; 6] {
+        [
+            self.force_n.x,
+            self.force_n.y,
+            self.force_n.z,
+            self.torque_nm.x,
+            self.torque_nm.y,
+            self.torque_nm.z,
+        ]
+    }
+
     pub fn to_vector6(&self) -> Vector6<f64> {
         Vector6::new(
             self.force_n.x,

@@ -121,18 +121,7 @@ pub fn run_campaign_recorded(
         trials_finished: trials.len() as u32,
         reason: "interrupted by a signal (Ctrl-C or SIGTERM)".into(),
     });
-    let header = ResultsHeader {
-        scenario: scenario.name.clone(),
-        task: scenario.task,
-        seed: opts.seed,
-        scenario_hash: Some(scenario.content_hash()),
-        goal_names: ctx.goal_names.clone(),
-        safety: SafetyParams {
-            force_warn_n: scenario.safety.force_warn_n,
-            force_hard_n: scenario.safety.force_hard_n,
-            detect_within_s: scenario.faults.detect_within_s(),
-        },
-    };
+    let header = ResultsHeader::of(scenario, opts.seed, &ctx.goal_names);
     let mut results = header.results(trials, traces, wall_time_s, partial);
     results.shard = opts.shard.map(|s| ShardPart {
         index: s.index,
@@ -168,6 +157,22 @@ pub struct SafetyParams {
 }
 
 impl ResultsHeader {
+    /// The header of a run of `scenario` with campaign seed `seed`.
+    pub fn of(scenario: &Scenario, seed: u64, goal_names: &[String]) -> Self {
+        ResultsHeader {
+            scenario: scenario.name.clone(),
+            task: scenario.task,
+            seed,
+            scenario_hash: Some(scenario.content_hash()),
+            goal_names: goal_names.to_vec(),
+            safety: SafetyParams {
+                force_warn_n: scenario.safety.force_warn_n,
+                force_hard_n: scenario.safety.force_hard_n,
+                detect_within_s: scenario.faults.detect_within_s(),
+            },
+        }
+    }
+
     /// The results of `trials` (in trial order): per-goal success, safety summaries and the
     /// simulated time, summed in trial order; of the candidate `traces`, the worst are kept.
     pub fn results(

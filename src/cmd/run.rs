@@ -212,9 +212,24 @@ pub fn run(a: RunArgs) -> Result<()> {
         opts.trial_indices().collect(),
     )?;
     let results = run_campaign_recorded(&scenario, &opts, recording.as_ref())?;
-    if let Some(rec) = &recording {
+    finish_recording(recording.as_ref(), a.record.as_deref())?;
+    print_results(&results);
+    write_outputs(&a, &scenario, &results, out.as_ref(), store.as_mut())?;
+    interrupted(results.partial.as_ref())?;
+    if a.check {
+        if shard.is_some() {
+            println!("check: judged on this shard's trials only; merge the parts and check those");
+        }
+        report_check(&check(&scenario, &results))?;
+    }
+    Ok(())
+}
+
+/// After a campaign or session: its Rerun recording flushed, and where it is.
+fn finish_recording(recording: Option<&Recording>, file: Option<&Path>) -> Result<()> {
+    if let Some(rec) = recording {
         rec.flush()?;
-        if let Some(path) = &a.record {
+        if let Some(path) = file {
             println!(
                 "recording: {} (open with `rerun {}`)",
                 path.display(),
@@ -222,32 +237,35 @@ pub fn run(a: RunArgs) -> Result<()> {
             );
         }
     }
-    print_results(&results);
-    if let Some(out) = &out {
-        out.write_json(&results)?;
+    Ok(())
+}
+
+/// What one run writes besides its tables: `--out`, its row in the store, `--report`.
+fn write_outputs(
+    a: &RunArgs,
+    scenario: &Scenario,
+    results: &CampaignResults,
+    out: Option<&OutputPath>,
+    mut store: Option<&mut RunStore>,
+) -> Result<()> {
+    if let Some(out) = out {
+        out.write_json(results)?;
         println!("results: {}", out.path().display());
     }
-    let store_id = match &mut store {
-        Some(store) => Some(store.append(&results, Some(&scenario), a.out.as_deref())?),
+    let store_id = match store.as_deref_mut() {
+        Some(store) => Some(store.append(results, Some(scenario), a.out.as_deref())?),
         None => None,
     };
     if let Some(dir) = &a.report {
         let run =
-            report_cmd::this_build(scenario.name.clone(), &results, a.out.as_deref(), store_id);
+            report_cmd::this_build(scenario.name.clone(), results, a.out.as_deref(), store_id);
         let recordings = a.record.iter().cloned().collect();
         report_cmd::write(
             vec![run],
-            &report_cmd::store_of(store.as_ref()),
+            &report_cmd::store_of(store.as_deref()),
             recordings,
             dir,
         )?;
-    }
-    interrupted(results.partial.as_ref())?;
-    if a.check {
-        if shard.is_some() {
-            println!("check: judged on this shard's trials only; merge the parts and check those");
-        }
-        report_check(&check(&scenario, &results))?;
     }
     Ok(())
 }
@@ -307,16 +325,7 @@ fn run_on_arm(a: &RunArgs, scenario: &Scenario) -> Result<()> {
     );
     let outcome = scenarios::deploy::run_session(scenario, &opts)?;
     let results = outcome.results;
-    if let Some(rec) = &recording {
-        rec.flush()?;
-        if let Some(path) = &a.record {
-            println!(
-                "recording: {} (open with `rerun {}`)",
-                path.display(),
-                path.display()
-            );
-        }
-    }
+    finish_recording(recording.as_ref(), a.record.as_deref())?;
     if !outcome.preflight_passed {
         bail!(
             "preflight failed ({}); nothing moved. The table above names each failing row; `sonotwin preflight --scenario {}` checks again",
@@ -330,24 +339,7 @@ fn run_on_arm(a: &RunArgs, scenario: &Scenario) -> Result<()> {
     }
     print_results(&results);
     println!("session: {}", session.display());
-    if let Some(out) = &out {
-        out.write_json(&results)?;
-        println!("results: {}", out.path().display());
-    }
-    let store_id = match &mut store {
-        Some(store) => Some(store.append(&results, Some(scenario), a.out.as_deref())?),
-        None => None,
-    };
-    if let Some(dir) = &a.report {
-        let run =
-            report_cmd::this_build(scenario.name.clone(), &results, a.out.as_deref(), store_id);
-        report_cmd::write(
-            vec![run],
-            &report_cmd::store_of(store.as_ref()),
-            Vec::new(),
-            dir,
-        )?;
-    }
+    write_outputs(a, scenario, &results, out.as_ref(), store.as_mut())?;
     if let Some(p) = &results.partial {
         bail!(
             "session ended early: {} ({} of {} trials finished; the tables, {} and any --out file hold those, marked \"partial\")",

@@ -46,15 +46,7 @@ impl FrameRecorder {
         box_downsample_into(&frame, self.image_px, &mut self.frames)?;
         self.times_s.push(time_s);
         self.poses.push(pose);
-        let w = tick.contact;
-        self.wrenches.push([
-            w.force_n.x,
-            w.force_n.y,
-            w.force_n.z,
-            w.torque_nm.x,
-            w.torque_nm.y,
-            w.torque_nm.z,
-        ]);
+        self.wrenches.push(tick.contact.to_array());
         Ok(())
     }
 }

@@ -22,7 +22,7 @@ use super::judges::SharedConsole;
 use super::ports::{trial_kit, SharedRecorder, TrialKit};
 use super::preflight::{run_preflight, PreflightReport};
 use super::session::{create_session_dir, write_json_atomic};
-use crate::campaign::{ResultsHeader, SafetyParams};
+use crate::campaign::ResultsHeader;
 use crate::report::{CampaignResults, PartialRun, TrialRecord};
 use crate::scenario::{ArmSpec, Scenario};
 use crate::trial::{build_world, CampaignContext, LoopParts};
@@ -111,18 +111,7 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
         preflight: preflight.clone(),
         notes: Vec::new(),
     };
-    let header = ResultsHeader {
-        scenario: scenario.name.clone(),
-        task: scenario.task,
-        seed: opts.seed,
-        scenario_hash: Some(scenario.content_hash()),
-        goal_names: ctx.goal_names.clone(),
-        safety: SafetyParams {
-            force_warn_n: scenario.safety.force_warn_n,
-            force_hard_n: scenario.safety.force_hard_n,
-            detect_within_s: scenario.faults.detect_within_s(),
-        },
-    };
+    let header = ResultsHeader::of(scenario, opts.seed, &ctx.goal_names);
     let finish = |trials: Vec<TrialRecord>, partial: Option<PartialRun>, info: &DeploymentInfo| {
         let mut results =
             header.results(trials, Vec::new(), started.elapsed().as_secs_f64(), partial);

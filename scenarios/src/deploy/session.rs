@@ -313,17 +313,7 @@ impl EpisodeObserver for TrialRecorder {
         let state = tick
             .state
             .map(|s| json!({"q": s.joint_positions_rad, "tcp": pose7(&s.tcp_pose)}));
-        let wrench = tick.ft.map(|f| {
-            let w = &f.wrench;
-            [
-                w.force_n.x,
-                w.force_n.y,
-                w.force_n.z,
-                w.torque_nm.x,
-                w.torque_nm.y,
-                w.torque_nm.z,
-            ]
-        });
+        let wrench = tick.ft.map(|f| f.wrench.to_array());
         self.line(json!({
             "kind": "tick",
             "t": num(tick.time_s),

@@ -779,7 +779,12 @@ fn with_on_link_loss_reconnect_the_session_connects_again_and_goes_on() {
         stderr.contains("reconnecting (on_link_loss = \"reconnect\")"),
         "{stderr}"
     );
-    assert!(stderr.contains("preflight after reconnecting"), "{stderr}");
+    // The cut left the probe on the skin: it backs off before preflight checks the sensor in
+    // free air.
+    assert!(
+        stderr.contains("preflight after reconnecting (the probe backed off 30 mm first)"),
+        "{stderr}"
+    );
     // Both trials ran, each cut short by its connection's cut; the last cut ends the session.
     let results = read_json(&session.join("results.json"));
     let trials = results["trials"].as_array().unwrap();

@@ -110,7 +110,8 @@ pub enum OnLinkLoss {
     /// End the session: the trials before it are kept and the results are marked partial.
     #[default]
     Abort,
-    /// Connect again (the preflight runs again) and go on with the next trial.
+    /// Connect again, back the probe off along its axis, run preflight again, and go on with the
+    /// next trial.
     Reconnect,
 }
 

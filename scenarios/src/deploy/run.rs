@@ -15,7 +15,7 @@ use controllers::episode::{run_episode, EndReason, EpisodeObserver, EpisodePorts
 use drivers::realman::RealmanClient;
 use drivers::WallClock;
 
-use super::approach::move_to_start;
+use super::approach::{back_off, move_to_start};
 use super::config::{AfterSafetyStop, BetweenTrials, OnLinkLoss, RealmanSpec};
 use super::info::DeploymentInfo;
 use super::judges::SharedConsole;
@@ -381,9 +381,18 @@ fn reconnect(
             return Ok(None);
         }
     };
+    // The cut may have left the probe on the skin; preflight's F/T row needs free air. Backing
+    // off along the probe axis is the move that is safe from anywhere.
+    if let Err(e) = back_off(&mut client, spec) {
+        console
+            .borrow_mut()
+            .say(&format!("after reconnecting: {e:#}"));
+        return Ok(None);
+    }
     let report = run_preflight(&mut client, spec, scenario, ctx);
     console.borrow_mut().say(&format!(
-        "preflight after reconnecting:\n{}",
+        "preflight after reconnecting (the probe backed off {} mm first):\n{}",
+        spec.retract_mm,
         report.table()
     ));
     Ok(report.passed().then_some(client))

@@ -3,31 +3,11 @@
 //! `compare` refuses runs of different tasks unless forced, `render --goal` numbers goals from 1,
 //! and log lines carry no colour codes when stderr is not a terminal.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 
 mod cli_support;
-use cli_support::{sonotwin, text};
-
-/// Runs the binary with `input` on stdin.
-fn sonotwin_stdin(args: &[&str], input: &str) -> Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sonotwin"))
-        .args(args)
-        .env_remove("RUST_LOG")
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("sonotwin starts");
-    child
-        .stdin
-        .take()
-        .expect("stdin is piped")
-        .write_all(input.as_bytes())
-        .expect("stdin takes the input");
-    child.wait_with_output().expect("sonotwin runs")
-}
+use cli_support::{sonotwin, text, typing};
 
 fn json_lines(out: &Output) -> Vec<serde_json::Value> {
     text(&out.stdout)
@@ -39,7 +19,7 @@ fn json_lines(out: &Output) -> Vec<serde_json::Value> {
 #[test]
 fn fk_stream_reports_each_bad_line_in_place_and_goes_on() {
     let input = "0,0,0,0,0,0\n1,2,x,4,5,6\n\n# a comment\n400,0,0,0,0,0\n0,10,0,0,0,0\n";
-    let out = sonotwin_stdin(&["fk"], input);
+    let out = typing(&["fk"], input);
     let stderr = text(&out.stderr);
     assert!(!out.status.success(), "a bad line must fail the run");
     let lines = json_lines(&out);
@@ -62,7 +42,7 @@ fn fk_stream_reports_each_bad_line_in_place_and_goes_on() {
         "{stderr}"
     );
     // A clean stream exits zero.
-    let out = sonotwin_stdin(&["fk"], "0,0,0,0,0,0\n0,10,0,0,0,0\n");
+    let out = typing(&["fk"], "0,0,0,0,0,0\n0,10,0,0,0,0\n");
     assert!(out.status.success(), "{}", text(&out.stderr));
     assert_eq!(json_lines(&out).len(), 2);
 }
@@ -137,7 +117,7 @@ fn ik_refuses_absurd_poses_as_bad_input_not_unreachable() {
     let fk = sonotwin(&["fk", "--deg", "0,-36.36,-34.35,0,-109.28,-90"]);
     assert!(fk.status.success(), "{}", text(&fk.stderr));
     let good = text(&fk.stdout);
-    let out = sonotwin_stdin(&["ik"], &format!("1e308,0,0,0,0,0\n{good}"));
+    let out = typing(&["ik"], &format!("1e308,0,0,0,0,0\n{good}"));
     let lines = json_lines(&out);
     assert_eq!(lines.len(), 2, "{lines:?}");
     assert_eq!(lines[0]["line"], 1);
@@ -149,9 +129,9 @@ fn ik_refuses_absurd_poses_as_bad_input_not_unreachable() {
 
 #[test]
 fn an_fk_error_line_piped_into_ik_stays_an_error_line() {
-    let fk = sonotwin_stdin(&["fk"], "400,0,0,0,0,0\n0,-36.36,-34.35,0,-109.28,-90\n");
+    let fk = typing(&["fk"], "400,0,0,0,0,0\n0,-36.36,-34.35,0,-109.28,-90\n");
     assert!(!fk.status.success());
-    let out = sonotwin_stdin(&["ik"], &text(&fk.stdout));
+    let out = typing(&["ik"], &text(&fk.stdout));
     let lines = json_lines(&out);
     assert_eq!(lines.len(), 2, "{lines:?}");
     let e = lines[0]["error"].as_str().unwrap();

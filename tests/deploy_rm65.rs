@@ -31,6 +31,15 @@ fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The shipped deployment scenario with `from` replaced by `to`, written into `dir`.
+fn shipped_with(dir: &Path, name: &str, from: &str, to: &str) -> String {
+    let shipped = std::fs::read_to_string(scenario()).unwrap();
+    assert!(shipped.contains(from), "the shipped scenario says {from}");
+    let path = dir.join(name);
+    std::fs::write(&path, shipped.replace(from, to)).unwrap();
+    path.display().to_string()
+}
+
 fn scenario() -> String {
     repo()
         .join("scenarios/carotid_rm65.toml")
@@ -493,22 +502,8 @@ fn preflight_fails_naming_the_row_on_a_wrong_payload_an_unreachable_placement_an
 
 /// `sonotwin ARGS` with `stdin` typed in.
 fn run_typing(args: &[String], stdin: &str) -> std::process::Output {
-    use std::io::Write;
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sonotwin"))
-        .args(args)
-        .env_remove("RUST_LOG")
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("sonotwin runs");
-    child
-        .stdin
-        .take()
-        .expect("stdin")
-        .write_all(stdin.as_bytes())
-        .expect("typing");
-    child.wait_with_output().expect("sonotwin ends")
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    cli_support::typing(&args, stdin)
 }
 
 /// A random policy that stops often, judged by `judge`: one short trial.
@@ -601,11 +596,18 @@ fn the_operator_judges_at_the_terminal_and_a_recorded_session_is_labelled_afterw
     );
     let r = read_json(&session.join("results.json"));
     assert_eq!(r["deployment"]["judge"], "record");
-    assert!(r["trials"][0]["goals"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .all(|g| g["reached"] == true));
+    let outcome = &r["trials"][0]["outcome"];
+    assert!(
+        r["trials"][0]["goals"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|g| g["reached"] == true),
+        "every stop accepted, so both goals: {} after {} stops, safety events {}",
+        outcome["end"],
+        outcome["stops"],
+        outcome["safety_events"]
+    );
     assert_eq!(lines(&session.join("trial-000/stops.jsonl")).len(), 2);
     // The labeller confirms goal 1 and rejects goal 2.
     let o = run_typing(&["label".into(), session.display().to_string()], "y\nn\n");
@@ -707,18 +709,12 @@ fn a_safety_stop_leaves_the_arm_stopped_until_the_operator_decides() {
     let _one = REAL_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let dir = tempfile::tempdir().unwrap();
     // The shipped scenario, waiting for the operator after a safety stop.
-    let wait = dir.path().join("wait.toml");
-    let shipped = std::fs::read_to_string(scenario()).unwrap();
-    assert!(shipped.contains("after_safety_stop = \"continue\""));
-    std::fs::write(
-        &wait,
-        shipped.replace(
-            "after_safety_stop = \"continue\"",
-            "after_safety_stop = \"wait\"",
-        ),
-    )
-    .unwrap();
-    let wait = wait.display().to_string();
+    let wait = shipped_with(
+        dir.path(),
+        "wait.toml",
+        "after_safety_stop = \"continue\"",
+        "after_safety_stop = \"wait\"",
+    );
     // The controller reports a system error 18 s after connecting: early in trial 0.
     let report = dir.path().join("serve.json");
     let served = Served::start(&wait, &["--error-after-s", "18"], &report);
@@ -756,15 +752,12 @@ fn a_safety_stop_leaves_the_arm_stopped_until_the_operator_decides() {
 fn with_on_link_loss_reconnect_the_session_connects_again_and_goes_on() {
     let _one = REAL_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("reconnect.toml");
-    let shipped = std::fs::read_to_string(scenario()).unwrap();
-    assert!(shipped.contains("on_link_loss = \"abort\""));
-    std::fs::write(
-        &file,
-        shipped.replace("on_link_loss = \"abort\"", "on_link_loss = \"reconnect\""),
-    )
-    .unwrap();
-    let file = file.display().to_string();
+    let file = shipped_with(
+        dir.path(),
+        "reconnect.toml",
+        "on_link_loss = \"abort\"",
+        "on_link_loss = \"reconnect\"",
+    );
     // Every connection is cut 18 s after it was made: a few seconds into each trial.
     let served = Served::start(
         &file,

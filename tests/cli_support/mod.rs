@@ -1,6 +1,7 @@
 //! Running the built `sonotwin` binary as a user does, for the end-to-end CLI tests.
 
-use std::process::{Command, Output};
+use std::io::Write;
+use std::process::{Command, Output, Stdio};
 
 /// `sonotwin ARGS`, waited for, with the user's `RUST_LOG` removed so log lines do not depend on
 /// the shell the tests run from.
@@ -28,4 +29,24 @@ pub fn succeeds(args: &[&str]) -> String {
         text(&out.stderr)
     );
     text(&out.stdout)
+}
+
+/// `sonotwin ARGS` with `input` typed on its stdin, waited for.
+#[allow(dead_code)] // not every test crate that includes this module calls it
+pub fn typing(args: &[&str], input: &str) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sonotwin"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("sonotwin starts");
+    child
+        .stdin
+        .take()
+        .expect("stdin is piped")
+        .write_all(input.as_bytes())
+        .expect("stdin takes the input");
+    child.wait_with_output().expect("sonotwin runs")
 }

@@ -21,7 +21,6 @@ impl Wrench {
         Self { force_n, torque_nm }
     }
 
-    /// `[fx, fy, fz, tx, ty, tz]`.
     /// `[fx, fy, fz, tx, ty, tz]`, as files and JSON store it.
     pub fn to_array(&self) -> [f64; 6] {
         [
@@ -34,15 +33,9 @@ impl Wrench {
         ]
     }
 
+    /// `[fx, fy, fz, tx, ty, tz]`.
     pub fn to_vector6(&self) -> Vector6<f64> {
-        Vector6::new(
-            self.force_n.x,
-            self.force_n.y,
-            self.force_n.z,
-            self.torque_nm.x,
-            self.torque_nm.y,
-            self.torque_nm.z,
-        )
+        Vector6::from(self.to_array())
     }
 
     pub fn from_vector6(v: &Vector6<f64>) -> Self {

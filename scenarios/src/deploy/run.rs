@@ -208,15 +208,9 @@ pub fn run_session(scenario: &Scenario, opts: &DeployOptions<'_>) -> Result<Sess
         let mut session_log = SharedRecorder(recorder.clone());
         let probe = phantoms::render::ProbeConfig::default();
         let mut rerun = opts.recording.map(|rec| {
-            rec.trial(&crate::record::TrialInfo {
-                index,
-                seed: world.seed,
-                subject: &world.subject,
-                scenario: &scenario.name,
-                goal_names: &ctx.goal_names,
-                model: ctx.model.clone(),
-                probe: &probe,
-            })
+            rec.trial(&crate::record::TrialInfo::of(
+                &world, scenario, &ctx, &probe,
+            ))
         });
         let mut both;
         let observer: &mut dyn EpisodeObserver = match rerun.as_mut() {

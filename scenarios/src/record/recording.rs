@@ -209,15 +209,7 @@ pub fn record_trial(
         &world.base_from_phantom,
     )))?;
     let probe = ProbeConfig::default();
-    let info = TrialInfo {
-        index,
-        seed: world.seed,
-        subject: &world.subject,
-        scenario: &scenario.name,
-        goal_names: &ctx.goal_names,
-        model: ctx.model.clone(),
-        probe: &probe,
-    };
+    let info = TrialInfo::of(&world, scenario, ctx, &probe);
     let truth = TwinTruth {
         twin: world.twin.clone(),
         phantom: world.phantom.clone(),

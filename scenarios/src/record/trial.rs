@@ -36,6 +36,27 @@ pub struct TrialInfo<'a> {
     pub probe: &'a ProbeConfig,
 }
 
+impl<'a> TrialInfo<'a> {
+    /// What trial `world` of `scenario` tells its recorder (the same for a twin trial and a
+    /// trial on the arm, which is planned from the same world).
+    pub fn of(
+        world: &'a crate::trial::TrialWorld,
+        scenario: &'a crate::scenario::Scenario,
+        ctx: &'a crate::trial::CampaignContext,
+        probe: &'a ProbeConfig,
+    ) -> Self {
+        TrialInfo {
+            index: world.index,
+            seed: world.seed,
+            subject: &world.subject,
+            scenario: &scenario.name,
+            goal_names: &ctx.goal_names,
+            model: ctx.model.clone(),
+            probe,
+        }
+    }
+}
+
 /// Ground truth only the twin has: the twin itself, the phantom and the goal judge.
 pub struct TwinTruth {
     pub twin: SharedTwin,

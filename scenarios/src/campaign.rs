@@ -4,7 +4,7 @@ use std::ops::Range;
 use std::time::Instant;
 
 use anyhow::Result;
-use controllers::episode::NoObserver;
+use controllers::episode::{EpisodeObserver, NoObserver};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
@@ -15,8 +15,11 @@ use crate::report::{
 use crate::run::run_trial;
 use crate::scenario::Scenario;
 use crate::shard::Shard;
-use crate::trial::CampaignContext;
+use crate::trial::{
+    build_world, policy_seed, run_in_world_with_policy, CampaignContext, TrialRun, TrialWorld,
+};
 use crate::validate::{validate_threads, validate_trials};
+use controllers::Policy;
 
 /// How to run a campaign.
 #[derive(Clone, Debug)]
@@ -62,6 +65,64 @@ pub fn run_campaign_recorded(
     opts.validate()?;
     let ctx = CampaignContext::new(scenario)?;
     crate::interrupt::install();
+    run_trials(scenario, opts, &ctx, Workers::Pool, &|i| match recording {
+        Some(rec) => record_trial(rec, &ctx, scenario, i, opts.seed),
+        None => run_trial(&ctx, scenario, i, opts.seed, &mut NoObserver),
+    })
+}
+
+/// A trial's policy from outside the scenario, and the observer that feeds it what the
+/// policy port does not carry (the measured force, safety events).
+pub type OutsidePolicy = (Box<dyn Policy>, Box<dyn EpisodeObserver>);
+
+/// Makes trial `world`'s policy from its policy seed ([`crate::trial::policy_seed`]), for a
+/// campaign whose policy comes from outside the scenario (a Python callable).
+pub type PolicyFactory<'a> = dyn Fn(&TrialWorld, u64) -> Result<OutsidePolicy> + Sync + 'a;
+
+/// As [`run_campaign`], with every trial's policy from `make_policy` in place of the scenario's
+/// `[policy]`; the trials, their seeds, faults, judge and results are the scenario's. Only
+/// in-process twin trials take an outside policy (link faults and a real arm run through the
+/// driver and are refused here). The trials run one after another on the calling thread, which
+/// is the thread the policy is called from (`opts.threads` is not used).
+pub fn run_campaign_with_policy(
+    scenario: &Scenario,
+    opts: &CampaignOptions,
+    make_policy: &PolicyFactory<'_>,
+) -> Result<CampaignResults> {
+    opts.validate()?;
+    if scenario.faults.link.is_some() || !matches!(scenario.arm, crate::scenario::ArmSpec::Twin) {
+        anyhow::bail!(
+            "{}: a policy from outside the scenario runs on the in-process twin only (no [faults.link], no real arm)",
+            scenario.origin()
+        );
+    }
+    let ctx = CampaignContext::new(scenario)?;
+    run_trials(scenario, opts, &ctx, Workers::Caller, &|i| {
+        let world = build_world(&ctx, scenario, i, opts.seed)?;
+        let (policy, mut observer) = make_policy(&world, policy_seed(world.seed))?;
+        run_in_world_with_policy(&ctx, scenario, &world, observer.as_mut(), policy)
+    })
+}
+
+/// Which threads run a campaign's trials.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Workers {
+    /// A pool of its own (the caller waits).
+    Pool,
+    /// The calling thread, one trial after another: a policy that calls back into an
+    /// interpreter handling signals on its main thread (Python) is called from that thread.
+    Caller,
+}
+
+/// Runs `trial` on every index of the campaign across the worker threads, with progress, and
+/// summarises; no new trial starts once a stop is requested ([`crate::interrupt`]).
+fn run_trials(
+    scenario: &Scenario,
+    opts: &CampaignOptions,
+    ctx: &CampaignContext,
+    workers: Workers,
+    trial: &(dyn Fn(u32) -> Result<TrialRun> + Sync),
+) -> Result<CampaignResults> {
     let indices = opts.trial_indices();
     tracing::info!(
         scenario = %scenario.name,
@@ -82,29 +143,24 @@ pub fn run_campaign_recorded(
     } else {
         ProgressBar::hidden()
     };
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.threads)
-        .build()?;
     let started = Instant::now();
     // A trial that has started runs to its own end (the loop lifts the probe off the skin);
     // after a Ctrl-C no new trial starts, so the wait is at most one trial per worker.
-    let runs: Vec<Option<Result<crate::trial::TrialRun>>> = pool.install(|| {
-        indices
-            .clone()
-            .into_par_iter()
-            .map(|i| {
-                if crate::interrupt::requested() {
-                    return None;
-                }
-                let r = match recording {
-                    Some(rec) => record_trial(rec, &ctx, scenario, i, opts.seed),
-                    None => run_trial(&ctx, scenario, i, opts.seed, &mut NoObserver),
-                };
-                bar.inc(1);
-                Some(r)
-            })
-            .collect()
-    });
+    let one = |i: u32| {
+        if crate::interrupt::requested() {
+            return None;
+        }
+        let r = trial(i);
+        bar.inc(1);
+        Some(r)
+    };
+    let runs: Vec<Option<Result<TrialRun>>> = match workers {
+        Workers::Caller => indices.clone().map(one).collect(),
+        Workers::Pool => rayon::ThreadPoolBuilder::new()
+            .num_threads(opts.threads)
+            .build()?
+            .install(|| indices.clone().into_par_iter().map(one).collect()),
+    };
     bar.finish_and_clear();
     let wall_time_s = started.elapsed().as_secs_f64();
     let (trials, traces): (Vec<_>, Vec<_>) = runs

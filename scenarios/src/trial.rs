@@ -512,6 +512,25 @@ pub fn run_in_world(
     world: &TrialWorld,
     observer: &mut dyn EpisodeObserver,
 ) -> Result<TrialRun> {
+    let policy = build_policy(&scenario.policy, ctx, Some(world), policy_seed(world.seed))?;
+    run_in_world_with_policy(ctx, scenario, world, observer, policy)
+}
+
+/// The seed of a trial's policy (from the trial's seed): a policy brought from outside (Python,
+/// a Gymnasium agent) gets the same seed the scenario's own policy would.
+pub fn policy_seed(trial_seed: u64) -> u64 {
+    stream_seed(trial_seed, "policy")
+}
+
+/// As [`run_in_world`], with `policy` in place of the scenario's `[policy]` (everything else,
+/// faults on the policy's output included, as the scenario says).
+pub fn run_in_world_with_policy(
+    ctx: &CampaignContext,
+    scenario: &Scenario,
+    world: &TrialWorld,
+    observer: &mut dyn EpisodeObserver,
+    policy: Box<dyn Policy>,
+) -> Result<TrialRun> {
     let TrialWorld {
         index,
         seed,
@@ -556,12 +575,7 @@ pub fn run_in_world(
         *base_from_phantom,
     );
     let mut policy = faults::policy::FaultyPolicy::new(
-        build_policy(
-            &scenario.policy,
-            ctx,
-            Some(world),
-            stream_seed(*seed, "policy"),
-        )?,
+        policy,
         &tf.plan,
         tf.trace.clone(),
         stream_seed(*seed, "adversary"),

@@ -5,6 +5,8 @@
 - ``sonotwin.evaluate(scenario, policy, ...)``: a scenario's campaign with a Python policy,
   giving the results ``sonotwin run`` gives.
 - ``sonotwin.ScriptedExpert(scenario)``: the scripted expert as a Python policy.
+- ``sonotwin.label_motions(scenario, poses)``: behaviour-cloning labels of recorded poses, as
+  the loop's calibration labels them.
 
 Trial ``i`` of campaign seed ``s`` is the same trial everywhere: ``sonotwin run --seed s``,
 ``evaluate(..., seed=s)``, ``env.reset(seed=s, options={"trial": i})``.
@@ -12,7 +14,7 @@ Trial ``i`` of campaign seed ``s`` is the same trial everywhere: ``sonotwin run 
 
 import gymnasium
 
-from ._native import ACTION_COUNT, GOAL_BONUS, STOP_PENALTY, __version__
+from ._native import ACTION_COUNT, GOAL_BONUS, STOP_PENALTY, __version__, label_motions
 from .actions import AXES, BINS, STOP, action, describe
 from .env import SonotwinEnv, make
 from .policy import ScriptedExpert, evaluate
@@ -38,6 +40,7 @@ __all__ = [
     "action",
     "describe",
     "evaluate",
+    "label_motions",
     "make",
     "make_vec",
 ]

@@ -5,6 +5,7 @@ import json
 import os
 import pathlib
 import subprocess
+import sys
 import tempfile
 import unittest
 import warnings
@@ -173,6 +174,36 @@ class Vector(unittest.TestCase):
         rust = run_cli(CAROTID, "--trials", n, "--seed", SEED)
         for t in range(n):
             self.assertEqual(records[t], rust["trials"][t], f"trial {t}")
+
+
+class Examples(unittest.TestCase):
+    def test_label_motions_labels_a_commanded_motion_with_its_action(self):
+        env = sonotwin.make(CAROTID)
+        obs, info = env.reset(seed=SEED)
+        poses = [info["true_tcp_pose"]]
+        for _ in range(6):
+            obs, _, _, _, info = env.step(sonotwin.action("y", 2))
+            poses.append(info["true_tcp_pose"])
+        env.close()
+        actions, motions = sonotwin.label_motions(str(CAROTID), [poses[1], poses[-1]])
+        self.assertEqual(len(actions), 1)
+        axis, bin_ = sonotwin.describe(actions[0])
+        self.assertEqual(axis, "y", motions[0])
+        self.assertGreater(bin_, 0)
+        self.assertGreater(motions[0][1], 0.0)
+
+    def test_the_reinforce_example_runs_and_saves_its_weights(self):
+        with tempfile.TemporaryDirectory() as d:
+            out = pathlib.Path(d) / "w.npz"
+            run = subprocess.run(
+                [sys.executable, str(REPO / "python" / "examples" / "reinforce.py"),
+                 "--scenario", str(CAROTID), "--iterations", "2", "--horizon", "8", "--out", str(out)],
+                capture_output=True, text=True, cwd=REPO)
+            self.assertEqual(run.returncode, 0, run.stderr)
+            weights = np.load(out)["weights"]
+        self.assertEqual(weights.shape[1], sonotwin.ACTION_COUNT)
+        self.assertTrue(np.isfinite(weights).all())
+        self.assertEqual(len([l for l in run.stdout.splitlines() if l.strip()[:1].isdigit()]), 2)
 
 
 class BadInput(unittest.TestCase):

@@ -21,6 +21,8 @@ const CRATES: &[&str] = &[
     "drivers/src",
     "faults/src",
     "scenarios/src",
+    "python/src",
+    "report/src",
 ];
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
@@ -356,7 +358,9 @@ const NEVER: &[(&str, &[&str])] = &[
         ],
     ),
     ("faults", &["worldmodel", "scenarios", "sonotwin"]),
-    ("scenarios", &["sonotwin", "report"]),
+    ("scenarios", &["sonotwin", "report", "sonotwin-python"]),
+    // The Python package calls the campaign engine, as the CLI does, and sits beside it.
+    ("python", &["sonotwin", "report"]),
     // The report reads results and stored runs (the engine's types) and nothing else.
     (
         "report",
@@ -377,7 +381,11 @@ const NEVER: &[(&str, &[&str])] = &[
 fn workspace_deps(manifest: &Path) -> BTreeSet<String> {
     let text = std::fs::read_to_string(manifest).unwrap();
     let doc: toml::Value = text.parse().unwrap();
-    let names: BTreeSet<&str> = NEVER.iter().map(|(c, _)| *c).chain(["sonotwin"]).collect();
+    let names: BTreeSet<&str> = NEVER
+        .iter()
+        .map(|(c, _)| *c)
+        .chain(["sonotwin", "sonotwin-python"])
+        .collect();
     ["dependencies", "build-dependencies"]
         .iter()
         .filter_map(|t| doc.get(t).and_then(|d| d.as_table()))

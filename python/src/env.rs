@@ -110,9 +110,11 @@ impl Env {
 
     /// Starts trial `index` and runs it to its first decision (the GIL released meanwhile).
     fn start(&mut self, py: Python<'_>, index: u32) -> PyResult<Transition> {
-        drop(self.take_running());
+        let previous = self.take_running();
         let (ctx, scenario, seed) = (self.ctx.clone(), self.scenario.clone(), self.campaign_seed);
         let started = py.detach(move || -> Result<(Episode, TrialInfo, Point), String> {
+            // A trial still running ends first (its loop lifts the probe off and returns).
+            drop(previous);
             let episode = Episode::start(ctx, scenario, index, seed)?;
             let trial = match episode.recv() {
                 Event::Started(t) => t,

@@ -37,8 +37,14 @@ if ! [[ -x "${VENV}/bin/python" && -f "${STAMP}" && "$(cat "${STAMP}")" == "${wa
         fail_or_warn "pip install -r ${REQS} failed"
     echo "${want}" >"${STAMP}"
 fi
-# `pip install ./python`, without build isolation (maturin is in the environment).
-(cd "${REPO}" && PATH="${VENV}/bin:${PATH}" "${VENV}/bin/python" -m pip install -q --disable-pip-version-check \
-    --no-build-isolation --no-deps --force-reinstall ./python >&2) ||
-    fail_or_warn "pip install ./python failed"
+# `pip install ./python`, without build isolation (maturin is in the environment). On a fresh
+# machine this is the first big build: cargo's progress lines show, the whole log is kept.
+LOG="${REPO}/target/python-install.log"
+mkdir -p "${REPO}/target"
+if ! (cd "${REPO}" && PATH="${VENV}/bin:${PATH}" "${VENV}/bin/python" -m pip install -v \
+    --disable-pip-version-check --no-build-isolation --no-deps --force-reinstall ./python \
+    2>&1 | tee "${LOG}" | { grep --line-buffered -E '^ *(Compiling|Finished) ' || true; } >&2); then
+    tail -n 40 "${LOG}" >&2
+    fail_or_warn "pip install ./python failed (whole log: ${LOG})"
+fi
 echo "${VENV}/bin/python"

@@ -13,7 +13,7 @@ use scenarios::trial::CampaignContext;
 
 use crate::action::decision_of;
 use crate::convert::{point_dict, to_py};
-use crate::episode::{Episode, Event, TrialInfo};
+use crate::episode::{Episode, Event, Finished, TrialInfo};
 use crate::feed::Point;
 
 /// Reward for each goal the judge accepts (the last one included).
@@ -146,12 +146,12 @@ impl Env {
     }
 }
 
-fn start_failure(index: u32, r: Result<scenarios::results::TrialRecord, String>) -> String {
+fn start_failure(index: u32, r: Result<Finished, String>) -> String {
     match r {
         Err(e) => e,
-        Ok(rec) => format!(
+        Ok(f) => format!(
             "trial {index} ended before its first decision: {:?}",
-            rec.outcome.end
+            f.record.outcome.end
         ),
     }
 }
@@ -194,8 +194,11 @@ fn receive(running: Running, event: Event) -> Result<(Transition, Option<Running
                 }),
             ))
         }
-        Event::Done(record) => {
-            let record = (*record)?;
+        Event::Done(finished) => {
+            let Finished {
+                record,
+                late_events,
+            } = (*finished)?;
             let (reward, terminated, truncated) = match &record.outcome.end {
                 EndReason::Completed => (GOAL_BONUS, true, false),
                 EndReason::PrematureStop { .. } | EndReason::SafetyStop { .. } => {
@@ -208,7 +211,11 @@ fn receive(running: Running, event: Event) -> Result<(Transition, Option<Running
             Ok((
                 Transition {
                     trial,
-                    point: last,
+                    // The last observation again, with what happened after it.
+                    point: Point {
+                        safety_events: late_events,
+                        ..last
+                    },
                     reward,
                     terminated,
                     truncated,

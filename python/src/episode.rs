@@ -8,6 +8,7 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
+use controllers::safety::SafetyEvent;
 use controllers::{Decision, Observation, Policy, PortError};
 use scenarios::results::TrialRecord;
 use scenarios::scenario::Scenario;
@@ -29,8 +30,16 @@ pub struct TrialInfo {
 pub enum Event {
     Started(TrialInfo),
     Decide(Box<Point>),
-    /// The trial is over: its record (as `sonotwin run` writes it), or why it could not run.
-    Done(Box<Result<TrialRecord, String>>),
+    /// The trial is over: its record (as `sonotwin run` writes it) and the safety events after
+    /// the last decision (a safety stop's own), or why it could not run.
+    Done(Box<Result<Finished, String>>),
+}
+
+/// A finished trial.
+pub struct Finished {
+    pub record: TrialRecord,
+    /// Safety events after the last decision (a safety stop's own event among them).
+    pub late_events: Vec<SafetyEvent>,
 }
 
 /// A running trial: the two ends of the rendezvous and its thread.
@@ -132,7 +141,7 @@ fn run(
     campaign_seed: u64,
     to_env: &SyncSender<Event>,
     from_env: Receiver<Decision>,
-) -> Result<TrialRecord, String> {
+) -> Result<Finished, String> {
     let world = build_world(ctx, scenario, index, campaign_seed).map_err(|e| format!("{e:#}"))?;
     let info = TrialInfo {
         index,
@@ -151,8 +160,13 @@ fn run(
         from_env,
         steps: 0,
     };
-    let mut observer = FeedObserver(feed);
-    run_in_world_with_policy(ctx, scenario, &world, &mut observer, Box::new(policy))
-        .map(|run| run.record)
-        .map_err(|e| format!("{e:#}"))
+    let mut observer = FeedObserver(feed.clone());
+    let record = run_in_world_with_policy(ctx, scenario, &world, &mut observer, Box::new(policy))
+        .map_err(|e| format!("{e:#}"))?
+        .record;
+    let late_events = feed.borrow_mut().take_events();
+    Ok(Finished {
+        record,
+        late_events,
+    })
 }

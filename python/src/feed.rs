@@ -16,6 +16,13 @@ pub struct Feed {
     events: Vec<SafetyEvent>,
 }
 
+impl Feed {
+    /// The safety events since they were last taken.
+    pub fn take_events(&mut self) -> Vec<SafetyEvent> {
+        std::mem::take(&mut self.events)
+    }
+}
+
 /// Shared between a trial's observer and its policy.
 pub type SharedFeed = Rc<RefCell<Feed>>;
 
@@ -65,7 +72,7 @@ impl Point {
             goal_index: obs.goal_index,
             goal_count: obs.goal_count,
             truth: obs.privileged.clone(),
-            safety_events: std::mem::take(&mut feed.events),
+            safety_events: feed.take_events(),
         }
     }
 }

@@ -149,6 +149,27 @@ class SameRecordsAsRust(unittest.TestCase):
         env.close()
 
 
+class SafetyEvents(unittest.TestCase):
+    def test_every_safety_event_reaches_info_and_a_safety_stop_ends_the_episode(self):
+        scenario = REPO / "scenarios" / "safety_ft.toml"  # F/T faults: seed 3's trial 0 ends in a stop
+        env = sonotwin.make(scenario, seed=3)
+        expert = sonotwin.ScriptedExpert(scenario)
+        obs, info = env.reset(seed=3)
+        expert.reset(info)
+        seen = list(info["safety_events"])
+        while True:
+            obs, reward, terminated, truncated, info = env.step(expert(obs, info))
+            seen.extend(info["safety_events"])
+            if terminated or truncated:
+                break
+        env.close()
+        self.assertTrue(terminated)
+        self.assertEqual(info["end"]["kind"], "safety_stop")
+        self.assertEqual(reward, -sonotwin.STOP_PENALTY)
+        self.assertEqual(seen, info["record"]["outcome"]["safety_events"])
+        self.assertIn(info["end"]["rule"], [e["rule"] for e in info["safety_events"]])
+
+
 class Vector(unittest.TestCase):
     def test_vector_env_runs_the_campaign_trials_in_order(self):
         n = 3

@@ -9,11 +9,12 @@
 #     Pinocchio, MuJoCo, safetensors, numpy and jsonschema, pinned (tests/interop_*.rs)
 #   - Slurm and munge (apt; scripts/install_slurm.sh): the one-node cluster of tests/slurm.rs
 #   - Chromium (apt; scripts/install_chromium.sh): the report's headless-browser test
-#   - the `sonotwin` Python package (scripts/install_python.sh): `pip install ./python` into
-#     .venv/ with Gymnasium and numpy (the extension builds into target/ with the dev profile)
+# The `sonotwin` Python package (scripts/install_python.sh: `pip install ./python` into .venv/) is
+# installed by scripts/test_python.sh, after the test build whose compiled crates it reuses; the
+# main job does not need it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-for s in install_mujoco.sh install_libtorch.sh install_vendor_sdk.sh install_rerun.sh install_interop.sh install_slurm.sh install_chromium.sh install_python.sh; do
+for s in install_mujoco.sh install_libtorch.sh install_vendor_sdk.sh install_rerun.sh install_interop.sh install_slurm.sh install_chromium.sh; do
   if [ -x "scripts/$s" ]; then
     "scripts/$s" >/dev/null
   fi

@@ -35,8 +35,7 @@ pub fn load_scenario(path: &Path, subjects: Option<Vec<String>>) -> PyResult<Sce
             _ => SubjectSelection::List(s),
         };
     }
-    if !matches!(scenario.arm, scenarios::scenario::ArmSpec::Twin) || scenario.faults.link.is_some()
-    {
+    if !scenario.runs_in_process() {
         return Err(PyValueError::new_err(format!(
             "{}: the Python environment runs the in-process twin only (no real arm, no [faults.link])",
             scenario.origin()
@@ -98,6 +97,10 @@ impl Transition {
 }
 
 impl Env {
+    fn is_running(&mut self) -> bool {
+        self.running.get_mut().is_ok_and(|r| r.is_some())
+    }
+
     fn take_running(&mut self) -> Option<Running> {
         self.running.get_mut().ok().and_then(Option::take)
     }
@@ -338,33 +341,16 @@ pub fn step_many(
             actions.len()
         )));
     }
-    let mut running = Vec::with_capacity(envs.len());
-    for (i, env) in envs.iter_mut().enumerate() {
-        let r = env.take_running().ok_or_else(|| {
-            PyRuntimeError::new_err(format!(
-                "environment {i}: no trial is running: call reset() first"
-            ))
-        });
-        running.push(r);
-    }
     // Refuse before anything moves: every environment running, every action valid.
-    let refused = running
-        .iter()
-        .zip(&actions)
-        .enumerate()
-        .find_map(|(i, (r, &a))| match r {
-            Err(e) => Some(PyRuntimeError::new_err(e.to_string())),
-            Ok(_) => decision_of(a)
-                .err()
-                .map(|e| PyValueError::new_err(format!("environment {i}: {e}"))),
-        });
-    if let Some(e) = refused {
-        for (env, r) in envs.iter_mut().zip(running) {
-            env.put_running(r.ok());
+    for (i, (env, &a)) in envs.iter_mut().zip(&actions).enumerate() {
+        if !env.is_running() {
+            return Err(PyRuntimeError::new_err(format!(
+                "environment {i}: no trial is running: call reset() first"
+            )));
         }
-        return Err(e);
+        decision_of(a).map_err(|e| PyValueError::new_err(format!("environment {i}: {e}")))?;
     }
-    let running: Vec<Running> = running.into_iter().flatten().collect();
+    let running: Vec<Running> = envs.iter_mut().filter_map(|e| e.take_running()).collect();
     for (r, &a) in running.iter().zip(&actions) {
         send(r, a)?;
     }

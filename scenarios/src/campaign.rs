@@ -90,7 +90,7 @@ pub fn run_campaign_with_policy(
     make_policy: &PolicyFactory<'_>,
 ) -> Result<CampaignResults> {
     opts.validate()?;
-    if scenario.faults.link.is_some() || !matches!(scenario.arm, crate::scenario::ArmSpec::Twin) {
+    if !scenario.runs_in_process() {
         anyhow::bail!(
             "{}: a policy from outside the scenario runs on the in-process twin only (no [faults.link], no real arm)",
             scenario.origin()

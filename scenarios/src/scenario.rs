@@ -565,6 +565,13 @@ fn check_parts_fit(s: &Scenario) -> Result<()> {
 }
 
 impl Scenario {
+    /// Whether its trials run in this process on the twin: not on a real arm, and without link
+    /// faults (those trials go through the driver, see `crate::run`). Only such trials take a
+    /// policy from outside the scenario (Python).
+    pub fn runs_in_process(&self) -> bool {
+        matches!(self.arm, ArmSpec::Twin) && self.faults.link.is_none()
+    }
+
     /// Reads and validates a scenario file.
     pub fn load(path: &Path) -> Result<Scenario> {
         let text = std::fs::read_to_string(path)

@@ -168,6 +168,24 @@ fn dataset_to_models_to_a_closed_loop_trial() {
     }
     assert!(report.table().contains("carotid"));
     assert!(report.table().contains("LPIPS"));
+    // The action-awareness measures are there and in range: the corrected recovery where the
+    // offset spans the 4-frame context (2 s at 5 Hz; 0.4 s is 2 frames, so none) and the
+    // ranking among 8 (mean rank in 1..=8).
+    for r in &report.rows {
+        if r.horizon_s > 1.0 {
+            let c = r.corrected_recovery.expect("corrected recovery");
+            assert!((-1.0..=1.0).contains(&c.ssim), "{}", report.table());
+            assert!(r.corrected_recovery_zero_action.is_some());
+        } else {
+            assert!(r.corrected_recovery.is_none(), "{}", report.table());
+        }
+        let k = r.ranking.expect("ranking");
+        assert_eq!((k.windows, k.candidates), (2, 8));
+        assert!((0.0..=1.0).contains(&k.top1) && k.top1 <= k.top3, "{k:?}");
+        assert!((1.0..=8.0).contains(&k.mean_rank), "{k:?}");
+        assert!(r.trajectories >= 1);
+    }
+    assert!(report.table().contains("Corr - zero"));
 
     // Policy: stage 1 on the carotid scans, then stage 2 in the world model.
     let pdata = policy_data(

@@ -6,7 +6,8 @@
 //! campaign's shared context and one trial's world; [`run`] runs a trial in-process or through
 //! the driver ([`link_trial`], over [`station`]); [`campaign`] runs many and summarises them with
 //! [`report`] and [`safety_report`] into the [`results`] format; [`merge`] joins shards; [`store`]
-//! keeps every run in a results store (SQLite), and [`history`] reads runs over time from it.
+//! keeps every run in a results store (SQLite), and [`history`] reads runs over time from it;
+//! [`rollout`] measures the world-model imager's closed-loop frames against the twin's B-mode.
 //!
 //! It depends on the library crates (`controllers`, `sim`, `phantoms`, `drivers`, `worldmodel`,
 //! `faults`) and must never import the application (`sonotwin`'s CLI): commands parse
@@ -18,6 +19,7 @@ pub mod campaign;
 pub mod cluster;
 pub mod dataset;
 pub mod deploy;
+pub mod evaluator;
 pub mod history;
 pub mod interrupt;
 pub mod learned;
@@ -28,6 +30,7 @@ pub mod policy_table;
 pub mod record;
 pub mod report;
 pub mod results;
+pub mod rollout;
 pub mod run;
 pub mod safety_report;
 pub mod scenario;

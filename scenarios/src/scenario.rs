@@ -259,6 +259,23 @@ impl PolicySpec {
         }
     }
 
+    /// Whether the policy's decisions depend on the frames: only these can tell one imager from
+    /// another (the world-model evaluator's correlation means something over these rows).
+    pub fn sees_images(&self) -> bool {
+        match self {
+            PolicySpec::Visual { .. }
+            | PolicySpec::Torchscript { .. }
+            | PolicySpec::Learned { .. } => true,
+            PolicySpec::Baseline { motion, stop, .. } => {
+                *motion == MotionSource::Learned || *stop == StopSource::Learned
+            }
+            PolicySpec::Expert(_)
+            | PolicySpec::Random { .. }
+            | PolicySpec::Adversarial { .. }
+            | PolicySpec::Descent(_) => false,
+        }
+    }
+
     /// Whether the policy uses phantom ground truth (a bound, not a deployable policy).
     pub fn privileged(&self) -> bool {
         match self {

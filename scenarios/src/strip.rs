@@ -163,7 +163,7 @@ impl EpisodeObserver for Tee<'_> {
 }
 
 /// `frame` as an 8-bit grey PNG in base64.
-fn png_base64(frame: &Frame) -> Option<String> {
+pub(crate) fn png_base64(frame: &Frame) -> Option<String> {
     if frame.pixels.len() != frame.width * frame.height {
         return None;
     }

@@ -1,4 +1,5 @@
-//! `sonotwin eval wm|policy`: the learned models measured the way the paper does.
+//! `sonotwin eval wm|policy|visual|rollout|rank`: the learned models measured the way the paper does,
+//! and the world-model imager's closed-loop rollout against the twin.
 
 use std::path::PathBuf;
 
@@ -29,6 +30,14 @@ pub enum EvalWhat {
     /// Visual policy: axis / action accuracy next to the majority rate, share of decisions that
     /// reduce the true distance next to random, stop precision and recall.
     Visual(super::visual::EvalVisualArgs),
+    /// World-model imager in the closed loop: SSIM/PSNR of every world-model frame against the
+    /// twin's B-mode frame at the same pose, per second of trial time, next to the frozen-frame
+    /// control; a table, and with --figures a curve and a frame strip.
+    Rollout(super::rollout::RolloutArgs),
+    /// World model as an evaluator: the scenario's policy and its baselines (and --with
+    /// scenarios' policies), each campaign once with the B-mode imager and once with the world
+    /// model, success per policy both ways and their Pearson / Spearman correlation.
+    Rank(super::rank::EvalRankArgs),
 }
 
 #[derive(Args, Debug)]
@@ -81,6 +90,13 @@ pub struct EvalWmArgs {
     /// `worldmodel::lpips`); adds LPIPS to the report.
     #[arg(long)]
     pub lpips: Option<PathBuf>,
+    /// Action ranking: candidates per window, the true action among them (0 leaves the
+    /// ranking out; chance top-1 is 1/K).
+    #[arg(long, default_value_t = 8)]
+    pub candidates: usize,
+    /// Action ranking: diffusion steps (one noise draw each) averaged per candidate.
+    #[arg(long, default_value_t = 8)]
+    pub ranking_draws: usize,
     /// Write the report as JSON here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -95,11 +111,20 @@ pub fn run(a: EvalArgs) -> Result<()> {
         EvalWhat::Wm(a) => wm(a),
         EvalWhat::Policy(a) => policy(a),
         EvalWhat::Visual(a) => super::visual::eval_visual(a),
+        EvalWhat::Rollout(a) => super::rollout::run(a),
+        EvalWhat::Rank(a) => super::rank::run(a),
     }
 }
 
 fn wm(a: EvalWmArgs) -> Result<()> {
     let out = OutputPath::check_optional("--out", a.out.as_deref())?;
+    if a.candidates == 1 || (a.candidates > 1 && a.ranking_draws == 0) {
+        anyhow::bail!(
+            "--candidates {} --ranking-draws {}: the ranking needs >= 2 candidates and >= 1 draw (--candidates 0 leaves it out)",
+            a.candidates,
+            a.ranking_draws
+        );
+    }
     set_threads(a.torch_threads);
     let data = load_dataset(&a.data)?;
     let model = WorldModel::load(&a.model, worldmodel::default_device())
@@ -125,6 +150,12 @@ fn wm(a: EvalWmArgs) -> Result<()> {
             Split::Test
         },
         lpips_weights: a.lpips.clone(),
+        ranking: (a.candidates > 0).then(|| worldmodel::ranking::RankingConfig {
+            candidates: a.candidates,
+            draws: a.ranking_draws,
+            seed: a.seed,
+            ..Default::default()
+        }),
     };
     let total = 3 * config.horizons_s.len() as u64;
     let pb = bar(total, 0, "eval wm");

@@ -10,6 +10,16 @@
 //!   compare with the frame at `t`. The control rolls with zero actions both ways. The table's
 //!   "recovery minus zero-action" is the paper's measure of action awareness.
 //!
+//! - **Corrected recovery**: the paper's return leg keeps `c - 1` true context frames, so a model
+//!   that copies its context (and the zero-action control does) recovers the start without
+//!   moving. Here the forward leg predicts the last `c` frames up to `t + h` (each from the true
+//!   context with the true motion to it), and the return leg starts from those predicted frames
+//!   only, with the true motion back to the pose at `t`. Its control does the same with zero
+//!   actions. Offsets shorter than the context span have no corrected row.
+//! - **Action ranking** ([`crate::ranking`]): the true action a(t -> t+h) among K candidates
+//!   (the others drawn from the other windows of the group at that offset), top-1 and top-3
+//!   against chance.
+//!
 //! LPIPS (AlexNet, [`crate::lpips`]) is reported when its network weights are given
 //! ([`WmEvalConfig::lpips_weights`]); without them only SSIM and PSNR.
 //! Every sample draws its noise from a seed derived from the evaluation seed and the window,
@@ -26,6 +36,7 @@ use crate::data::{Dataset, Group, Split, WindowSampler};
 use crate::diffusion::Sampler;
 use crate::lpips::Lpips;
 use crate::metrics::{psnr, ssim, to_unit};
+use crate::ranking::{rank_actions, RankingConfig, RankingScore};
 use crate::world_model::{WorldModel, WorldModelError};
 
 /// What to evaluate.
@@ -40,6 +51,9 @@ pub struct WmEvalConfig {
     /// LPIPS network weights (see [`crate::lpips`]); `None` leaves LPIPS out.
     #[serde(default)]
     pub lpips_weights: Option<std::path::PathBuf>,
+    /// Action ranking; `None` leaves it out.
+    #[serde(default)]
+    pub ranking: Option<RankingConfig>,
 }
 
 impl Default for WmEvalConfig {
@@ -51,6 +65,7 @@ impl Default for WmEvalConfig {
             seed: 0,
             split: Split::Test,
             lpips_weights: None,
+            ranking: Some(RankingConfig::default()),
         }
     }
 }
@@ -75,6 +90,17 @@ pub struct HorizonRow {
     pub prediction_zero_action: Quality,
     pub recovery: Quality,
     pub recovery_zero_action: Quality,
+    /// Trajectories the windows come from.
+    #[serde(default)]
+    pub trajectories: usize,
+    /// Recovery whose return leg sees predicted frames only (`None` below the context span).
+    #[serde(default)]
+    pub corrected_recovery: Option<Quality>,
+    #[serde(default)]
+    pub corrected_recovery_zero_action: Option<Quality>,
+    /// The true action among K candidates (`None` when ranking is off or too few windows).
+    #[serde(default)]
+    pub ranking: Option<RankingScore>,
 }
 
 impl HorizonRow {
@@ -86,6 +112,20 @@ impl HorizonRow {
     pub fn recovery_gain_ssim(&self) -> f64 {
         self.recovery.ssim - self.recovery_zero_action.ssim
     }
+    /// Corrected recovery minus its zero-action control (SSIM).
+    pub fn corrected_recovery_gain_ssim(&self) -> Option<f64> {
+        Some(self.corrected_recovery?.ssim - self.corrected_recovery_zero_action?.ssim)
+    }
+}
+
+/// One of the targets on the directed groups (carotid, thyroid), met or not.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Target {
+    pub group: Group,
+    pub what: String,
+    pub value: f64,
+    pub required: f64,
+    pub met: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -116,6 +156,47 @@ impl WmEvalReport {
                 r.recovery_gain_ssim(),
             ));
         }
+        s.push_str(
+            "\nAction awareness (corrected recovery: the return leg sees predicted frames only)\n",
+        );
+        s.push_str("Group   | Horizon | Traj | Gain   | Recov - zero | Corr recov | Zero-a corr | Corr - zero | Top-1 (chance) | Top-3 (chance) | Mean rank\n");
+        s.push_str("--------+---------+------+--------+--------------+------------+-------------+-------------+----------------+----------------+----------\n");
+        let opt = |v: Option<f64>, signed: bool| match (v, signed) {
+            (Some(v), true) => format!("{v:+.3}"),
+            (Some(v), false) => format!("{v:.3}"),
+            (None, _) => "-".to_string(),
+        };
+        for r in &self.rows {
+            let rk = r.ranking.as_ref();
+            s.push_str(&format!(
+                "{:<7} | {:>5.1} s | {:>4} | {:>+6.3} | {:>+12.3} | {:>10} | {:>11} | {:>11} | {:>14} | {:>14} | {:>9}\n",
+                r.group.name(),
+                r.horizon_s,
+                r.trajectories,
+                r.prediction_gain_ssim(),
+                r.recovery_gain_ssim(),
+                opt(r.corrected_recovery.map(|q| q.ssim), false),
+                opt(r.corrected_recovery_zero_action.map(|q| q.ssim), false),
+                opt(r.corrected_recovery_gain_ssim(), true),
+                rk.map_or("-".into(), |k| format!("{:.3} ({:.3})", k.top1, k.chance_top1())),
+                rk.map_or("-".into(), |k| format!("{:.3} ({:.3})", k.top3, k.chance_top3())),
+                rk.map_or("-".into(), |k| format!("{:.2}", k.mean_rank)),
+            ));
+        }
+        let targets = self.targets();
+        if !targets.is_empty() {
+            s.push_str("\nTargets on the directed groups\n");
+            for t in &targets {
+                s.push_str(&format!(
+                    "  {} {:<7} {:<44} {:>+7.3} (needs {:>+6.3})\n",
+                    if t.met { "met    " } else { "NOT MET" },
+                    t.group.name(),
+                    t.what,
+                    t.value,
+                    t.required
+                ));
+            }
+        }
         if self.rows.iter().any(|r| r.prediction.lpips.is_some()) {
             s.push_str("\nLPIPS (lower is closer)\n");
             s.push_str("Group   | Horizon | Pred   | Zero-a | Recov  | Zero-a recov\n");
@@ -134,6 +215,54 @@ impl WmEvalReport {
             }
         }
         s
+    }
+}
+
+impl WmEvalReport {
+    fn row(&self, group: Group, horizon_s: f64) -> Option<&HorizonRow> {
+        self.rows
+            .iter()
+            .find(|r| r.group == group && (r.horizon_s - horizon_s).abs() < 1e-9)
+    }
+
+    /// The targets on the directed groups, for the rows this report has: the true action
+    /// beats zero action by >= 0.03 SSIM at 1 s and >= 0.05 at 5 s; corrected recovery beats its
+    /// zero control at 0.5 s and 1 s; action top-1 >= 3x chance (at 1 s).
+    pub fn targets(&self) -> Vec<Target> {
+        let mut out = Vec::new();
+        for group in [Group::Carotid, Group::Thyroid] {
+            let mut push = |what: String, value: Option<f64>, required: f64| {
+                if let Some(value) = value {
+                    out.push(Target {
+                        group,
+                        what,
+                        value,
+                        required,
+                        met: value >= required,
+                    });
+                }
+            };
+            for (h, need) in [(1.0, 0.03), (5.0, 0.05)] {
+                let v = self.row(group, h).map(HorizonRow::prediction_gain_ssim);
+                push(
+                    format!("prediction gain over zero action at {h} s"),
+                    v,
+                    need,
+                );
+            }
+            for h in [0.5, 1.0] {
+                let v = self
+                    .row(group, h)
+                    .and_then(HorizonRow::corrected_recovery_gain_ssim);
+                // "Beats" means strictly: the smallest positive margin the table shows.
+                push(format!("corrected recovery minus zero at {h} s"), v, 0.0005);
+            }
+            let v = self
+                .row(group, 1.0)
+                .and_then(|r| r.ranking.map(|k| k.top1_over_chance()));
+            push("action top-1 over chance at 1 s (x)".into(), v, 3.0);
+        }
+        out
     }
 }
 
@@ -263,6 +392,37 @@ pub fn evaluate_wm(
             let fwd_zero = roll(&ctx, &zeros, &seeds)?;
             let rec = roll(&slide(&ctx, &fwd), &back, &seeds_back)?;
             let rec_zero = roll(&slide(&ctx, &fwd_zero), &zeros, &seeds_back)?;
+            let corrected = corrected_recovery(model, dataset, &picked, &ctx, &seeds, config)?;
+            let ranking = match &config.ranking {
+                Some(rc) => {
+                    let pool: Vec<[f64; 6]> = all.iter().map(|w| w.action).collect();
+                    let targets: Vec<Tensor> = picked
+                        .iter()
+                        .map(|w| latents[&w.trajectory].get(w.target as i64))
+                        .collect();
+                    let rc = RankingConfig {
+                        seed: mix(config.seed ^ rc.seed, group as u64, h.to_bits()),
+                        ..rc.clone()
+                    };
+                    match rank_actions(
+                        model,
+                        &ctx,
+                        &Tensor::stack(&targets, 0),
+                        &actions,
+                        &dts,
+                        &pool,
+                        &rc,
+                    ) {
+                        Ok(score) => Some(score),
+                        // Too few distinct motions at this offset to fill K candidates.
+                        Err(WorldModelError::Input(m)) if m.contains("distinct distractors") => {
+                            None
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
+                None => None,
+            };
             let (fwd, fwd_zero, rec, rec_zero) = (
                 model.decode_frames(&fwd),
                 model.decode_frames(&fwd_zero),
@@ -275,6 +435,7 @@ pub fn evaluate_wm(
                 Accum::new(lpips.as_ref()),
                 Accum::new(lpips.as_ref()),
             );
+            let (mut cr, mut crz) = (Accum::new(lpips.as_ref()), Accum::new(lpips.as_ref()));
             for (i, w) in picked.iter().enumerate() {
                 let t = &dataset.trajectories[w.trajectory];
                 let target = t.frame(w.target);
@@ -283,7 +444,14 @@ pub fn evaluate_wm(
                 pz.add(&fwd_zero[i], target, px)?;
                 r.add(&rec[i], start, px)?;
                 rz.add(&rec_zero[i], start, px)?;
+                if let Some((c_true, c_zero)) = &corrected {
+                    cr.add(&c_true[i], start, px)?;
+                    crz.add(&c_zero[i], start, px)?;
+                }
             }
+            let mut trajectories: Vec<usize> = picked.iter().map(|w| w.trajectory).collect();
+            trajectories.sort_unstable();
+            trajectories.dedup();
             rows.push(HorizonRow {
                 group,
                 horizon_s: h,
@@ -292,6 +460,10 @@ pub fn evaluate_wm(
                 prediction_zero_action: pz.quality(),
                 recovery: r.quality(),
                 recovery_zero_action: rz.quality(),
+                trajectories: trajectories.len(),
+                corrected_recovery: corrected.as_ref().map(|_| cr.quality()),
+                corrected_recovery_zero_action: corrected.as_ref().map(|_| crz.quality()),
+                ranking,
             });
             progress(done, total);
         }
@@ -300,6 +472,77 @@ pub fn evaluate_wm(
         config: config.clone(),
         rows,
     })
+}
+
+/// Decoded frames of the return leg: with the true actions, with zero actions.
+type ReturnedFrames = (Vec<Vec<u8>>, Vec<Vec<u8>>);
+
+/// The corrected recovery's returned frames (true actions, zero actions), decoded, or `None`
+/// when the offset is shorter than the context span. Forward: from the true context, the c
+/// frames ending at the target (spaced as the context), each with the true motion to it.
+/// Return: from those c predicted latents only, the true motion back to the pose at `t`.
+fn corrected_recovery(
+    model: &WorldModel,
+    dataset: &Dataset,
+    picked: &[&crate::data::WmWindow],
+    ctx: &Tensor,
+    seeds: &[u64],
+    config: &WmEvalConfig,
+) -> Result<Option<ReturnedFrames>, WorldModelError> {
+    let c = model.context_frames();
+    let n = picked.len();
+    // Context frames are consecutive; the forward leg's frames keep that spacing.
+    let fits = picked
+        .iter()
+        .all(|w| w.target > (c - 1) + w.context.last().copied().unwrap_or(0));
+    if !fits || n == 0 {
+        return Ok(None);
+    }
+    let zeros = vec![[0.0; 6]; n];
+    let mut fwd_true = Vec::with_capacity(c);
+    let mut fwd_zero = Vec::with_capacity(c);
+    for k in 0..c {
+        let back_frames = c - 1 - k;
+        let mut acts = Vec::with_capacity(n);
+        let mut dts = Vec::with_capacity(n);
+        for w in picked {
+            let t = &dataset.trajectories[w.trajectory];
+            let last = *w.context.last().unwrap_or(&0);
+            let to = w.target - back_frames;
+            acts.push(t.relative_motion(last, to));
+            dts.push(t.times_s[to] - t.times_s[last]);
+        }
+        let s: Vec<u64> = seeds.iter().map(|&s| mix(s, 2, k as u64)).collect();
+        fwd_true.push(model.predict_latent_seeded(ctx, &acts, &dts, config.sampler, &s)?);
+        fwd_zero.push(model.predict_latent_seeded(ctx, &zeros, &dts, config.sampler, &s)?);
+    }
+    let back: Vec<[f64; 6]> = picked
+        .iter()
+        .map(|w| {
+            let t = &dataset.trajectories[w.trajectory];
+            t.relative_motion(w.target, *w.context.last().unwrap_or(&0))
+        })
+        .collect();
+    let dts: Vec<f64> = picked.iter().map(|w| w.dt_s).collect();
+    let s: Vec<u64> = seeds.iter().map(|&s| mix(s, 3, 3)).collect();
+    let ret = model.predict_latent_seeded(
+        &Tensor::stack(&fwd_true, 1),
+        &back,
+        &dts,
+        config.sampler,
+        &s,
+    )?;
+    let ret_zero = model.predict_latent_seeded(
+        &Tensor::stack(&fwd_zero, 1),
+        &zeros,
+        &dts,
+        config.sampler,
+        &s,
+    )?;
+    Ok(Some((
+        model.decode_frames(&ret),
+        model.decode_frames(&ret_zero),
+    )))
 }
 
 #[cfg(test)]

@@ -13,6 +13,7 @@ pub mod imager;
 pub mod lpips;
 pub mod metrics;
 pub mod pipeline;
+pub mod ranking;
 pub mod seeded;
 pub mod torchscript;
 pub mod train;

@@ -4,6 +4,7 @@
 mod draw;
 mod force;
 mod goals;
+pub mod rollout;
 mod safety;
 mod success;
 

@@ -471,7 +471,7 @@ pub(crate) mod tests {
 
     /// Latent "frames" holding a Gaussian blob at (x, y) in an 8x8 grid (channel 0 positive,
     /// channel 1 negative, channels 2-3 a fixed texture), so the target depends on the action.
-    fn blob(x: f64, y: f64) -> Vec<f32> {
+    pub(crate) fn blob(x: f64, y: f64) -> Vec<f32> {
         let mut v = vec![0.0f32; 4 * 64];
         for r in 0..8 {
             for c in 0..8 {
@@ -524,7 +524,7 @@ pub(crate) mod tests {
         c
     }
 
-    fn micro_trainer(steps: u64) -> WmTrainer {
+    pub(crate) fn micro_trainer(steps: u64) -> WmTrainer {
         tch::set_num_threads(1);
         tch::manual_seed(0);
         let model = WorldModel::random(micro_config(), Device::Cpu).unwrap();

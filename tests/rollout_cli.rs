@@ -30,6 +30,8 @@ fn a_short_rollout_prints_its_table_and_writes_the_report_and_figures() {
         "1",
         "--max-time-s",
         "2",
+        "--ddim-steps",
+        "2",
         "--out",
         out.to_str().unwrap(),
         "--figures",
@@ -49,6 +51,10 @@ fn a_short_rollout_prints_its_table_and_writes_the_report_and_figures() {
     assert_eq!(report["trial_count"], 1);
     assert_eq!(report["max_time_s"], 2.0);
     assert_eq!(report["image_px"], 64);
+    assert_eq!(
+        report["ddim_steps"], 2,
+        "--ddim-steps replaces the scenario's 5"
+    );
     let trial = &report["trials"][0];
     assert_eq!(trial["bootstrap_frames"], 4);
     let frames = trial["frames"].as_array().unwrap();

@@ -132,6 +132,9 @@ pub struct Target {
 pub struct WmEvalReport {
     pub config: WmEvalConfig,
     pub rows: Vec<HorizonRow>,
+    /// [`WmEvalReport::targets`] of these rows (for programs reading the JSON).
+    #[serde(default)]
+    pub targets: Vec<Target>,
 }
 
 impl WmEvalReport {
@@ -468,10 +471,13 @@ pub fn evaluate_wm(
             progress(done, total);
         }
     }
-    Ok(WmEvalReport {
+    let mut report = WmEvalReport {
         config: config.clone(),
         rows,
-    })
+        targets: Vec::new(),
+    };
+    report.targets = report.targets();
+    Ok(report)
 }
 
 /// Decoded frames of the return leg: with the true actions, with zero actions.
@@ -548,6 +554,66 @@ fn corrected_recovery(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn row(
+        group: Group,
+        horizon_s: f64,
+        pred: f64,
+        zero: f64,
+        corr: Option<(f64, f64)>,
+    ) -> HorizonRow {
+        let q = |ssim: f64| Quality {
+            ssim,
+            psnr_db: 20.0,
+            lpips: None,
+        };
+        HorizonRow {
+            group,
+            horizon_s,
+            windows: 8,
+            prediction: q(pred),
+            prediction_zero_action: q(zero),
+            recovery: q(0.5),
+            recovery_zero_action: q(0.5),
+            trajectories: 2,
+            corrected_recovery: corr.map(|c| q(c.0)),
+            corrected_recovery_zero_action: corr.map(|c| q(c.1)),
+            ranking: Some(RankingScore {
+                windows: 8,
+                candidates: 8,
+                top1: 0.5,
+                top3: 0.9,
+                mean_rank: 1.8,
+            }),
+        }
+    }
+
+    /// The targets read the right rows and compare the right way: a gain of 0.04 at 1 s meets
+    /// the 0.03 target, 0.04 at 5 s misses the 0.05 one; a corrected recovery equal to its
+    /// control does not beat it; top-1 0.5 among 8 is 4x chance; the random group has none.
+    #[test]
+    fn targets_are_met_or_not_as_the_issue_says() {
+        let report = WmEvalReport {
+            config: WmEvalConfig::default(),
+            rows: vec![
+                row(Group::Carotid, 0.5, 0.5, 0.5, Some((0.52, 0.50))),
+                row(Group::Carotid, 1.0, 0.54, 0.50, Some((0.50, 0.50))),
+                row(Group::Carotid, 5.0, 0.44, 0.40, None),
+                row(Group::Random, 1.0, 0.1, 0.5, None),
+            ],
+            targets: Vec::new(),
+        };
+        let t = report.targets();
+        let met = |what: &str| t.iter().find(|x| x.what.starts_with(what)).map(|x| x.met);
+        assert_eq!(t.len(), 5, "{t:?}");
+        assert!(t.iter().all(|x| x.group == Group::Carotid));
+        assert_eq!(met("prediction gain over zero action at 1 s"), Some(true));
+        assert_eq!(met("prediction gain over zero action at 5 s"), Some(false));
+        assert_eq!(met("corrected recovery minus zero at 0.5 s"), Some(true));
+        assert_eq!(met("corrected recovery minus zero at 1 s"), Some(false));
+        assert_eq!(met("action top-1 over chance"), Some(true));
+        assert!(report.table().contains("NOT MET carotid"));
+    }
 
     #[test]
     fn inverse_motion_undoes_the_motion() {

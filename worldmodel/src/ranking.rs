@@ -319,8 +319,10 @@ mod tests {
         assert_eq!((t1, t3, r), (0.0, 1.0, 2.5));
     }
 
-    /// Training steps of the micro model: about 15 s on one core. At 300 steps the true action
-    /// ranks first 0.34 of the time (2.7x chance), at 600 0.66-0.78.
+    /// Training steps of the micro model: about 15 s on one core. In the sweep that chose them
+    /// (the same world, other draws and seeds) the true action ranked first 0.27-0.34 of the
+    /// time after 300 steps, below the 3x bar, and 0.59-0.78 after 600; this test's ranking
+    /// gives 0.53.
     const STEPS: u64 = 600;
     const MIN_OVER_CHANCE: f64 = 3.0;
     /// The eight compass moves of 1.5 latent px: the probe windows' motions and the candidates.

@@ -16,6 +16,20 @@ pub struct PolicyRow {
     pub results: CampaignResults,
 }
 
+/// The scenario once with its own policy, then once with each of [`baseline_specs`] in its
+/// place (everything else the same): the campaigns `sonotwin run --baselines` and `sonotwin eval
+/// rank` run.
+pub fn with_baselines(scenario: &Scenario) -> Vec<Scenario> {
+    std::iter::once(scenario.policy.clone())
+        .chain(baseline_specs(scenario))
+        .map(|policy| {
+            let mut s = scenario.clone();
+            s.policy = policy;
+            s
+        })
+        .collect()
+}
+
 /// The rows `sonotwin run --baselines` adds to the scenario's own policy: the descent expert,
 /// random motion (with and without an oracle stop), holding still with an oracle stop, and,
 /// where the scenario's policy is the visual one, its motion with an oracle stop and the

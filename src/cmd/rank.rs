@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use scenarios::campaign::CampaignOptions;
 use scenarios::evaluator::run_evaluator;
-use scenarios::policy_table::baseline_specs;
+use scenarios::policy_table::with_baselines;
 use scenarios::scenario::{ImagerSpec, Scenario};
 
 use super::training::bar;
@@ -55,15 +55,18 @@ pub fn run(a: EvalRankArgs) -> Result<()> {
     let scenario = Scenario::load(&a.scenario)?;
     let world_model = match (&a.wm, &scenario.imager) {
         (Some(p), _) => {
-            let p = std::fs::canonicalize(p.with_extension("toml"))
-                .with_context(|| {
-                    format!(
-                        "--wm {}: no checkpoint config {}",
-                        p.display(),
-                        p.with_extension("toml").display()
-                    )
-                })?
-                .with_extension("");
+            // The checkpoint's config must be there before any campaign runs; the path is made
+            // absolute because the scenario resolves relative paths against its own folder.
+            let (_, config) = worldmodel::checkpoint::checkpoint_paths(p);
+            if !config.is_file() {
+                bail!(
+                    "--wm {}: no checkpoint config {}",
+                    p.display(),
+                    config.display()
+                );
+            }
+            let p = std::path::absolute(p)
+                .with_context(|| format!("--wm {}: cannot make the path absolute", p.display()))?;
             ImagerSpec::WorldModel {
                 checkpoint: p,
                 frame_rate_hz: a.wm_frame_rate_hz,
@@ -98,12 +101,7 @@ pub fn run(a: EvalRankArgs) -> Result<()> {
             a.wm_frame_rate_hz
         );
     }
-    let mut policies = Vec::new();
-    for spec in std::iter::once(scenario.policy.clone()).chain(baseline_specs(&scenario)) {
-        let mut s = scenario.clone();
-        s.policy = spec;
-        policies.push(s);
-    }
+    let mut policies = with_baselines(&scenario);
     for p in &a.with {
         policies.push(Scenario::load(p).with_context(|| format!("--with {}", p.display()))?);
     }

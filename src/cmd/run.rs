@@ -10,7 +10,7 @@ use super::store::{RunStore, StoreFlags};
 use crate::output::OutputPath;
 use scenarios::campaign::{check, run_campaign_recorded, CampaignOptions};
 use scenarios::deploy::{DeployOptions, RealmanSpec};
-use scenarios::policy_table::{baseline_specs, policy_table, subject_table, PolicyRow};
+use scenarios::policy_table::{policy_table, subject_table, with_baselines, PolicyRow};
 use scenarios::record::{CampaignLayout, RecordRates, RecordTargets, Recording};
 use scenarios::report::{safety_table, success_table, CampaignResults};
 use scenarios::scenario::{ArmSpec, Scenario};
@@ -448,12 +448,10 @@ fn run_with_baselines(
     mut store: Option<&mut RunStore>,
     report_dir: Option<&std::path::Path>,
 ) -> Result<()> {
-    let mut runs: Vec<(Scenario, bool)> = Vec::new();
-    for spec in std::iter::once(scenario.policy.clone()).chain(baseline_specs(scenario)) {
-        let mut s = scenario.clone();
-        s.policy = spec;
-        runs.push((s, false));
-    }
+    let mut runs: Vec<(Scenario, bool)> = with_baselines(scenario)
+        .into_iter()
+        .map(|s| (s, false))
+        .collect();
     runs.extend(others.iter().cloned().map(|s| (s, true)));
     for (s, _) in &runs {
         s.validate()?;

@@ -219,9 +219,7 @@ impl WmEvalReport {
         }
         s
     }
-}
 
-impl WmEvalReport {
     fn row(&self, group: Group, horizon_s: f64) -> Option<&HorizonRow> {
         self.rows
             .iter()

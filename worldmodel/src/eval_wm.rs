@@ -394,9 +394,14 @@ pub fn evaluate_wm(
             let rec = roll(&slide(&ctx, &fwd), &back, &seeds_back)?;
             let rec_zero = roll(&slide(&ctx, &fwd_zero), &zeros, &seeds_back)?;
             let corrected = corrected_recovery(model, dataset, &picked, &ctx, &seeds, config)?;
+            let pool: Vec<[f64; 6]> = all.iter().map(|w| w.action).collect();
+            // Every picked window's truth is in the pool, so K distinct motions in it leave each
+            // window K - 1 distractors; fewer, and this offset gets no ranking.
+            let mut distinct = pool.clone();
+            distinct.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+            distinct.dedup();
             let ranking = match &config.ranking {
-                Some(rc) => {
-                    let pool: Vec<[f64; 6]> = all.iter().map(|w| w.action).collect();
+                Some(rc) if distinct.len() >= rc.candidates => {
                     let targets: Vec<Tensor> = picked
                         .iter()
                         .map(|w| latents[&w.trajectory].get(w.target as i64))
@@ -405,7 +410,7 @@ pub fn evaluate_wm(
                         seed: mix(config.seed ^ rc.seed, group as u64, h.to_bits()),
                         ..rc.clone()
                     };
-                    match rank_actions(
+                    Some(rank_actions(
                         model,
                         &ctx,
                         &Tensor::stack(&targets, 0),
@@ -413,16 +418,9 @@ pub fn evaluate_wm(
                         &dts,
                         &pool,
                         &rc,
-                    ) {
-                        Ok(score) => Some(score),
-                        // Too few distinct motions at this offset to fill K candidates.
-                        Err(WorldModelError::Input(m)) if m.contains("distinct distractors") => {
-                            None
-                        }
-                        Err(e) => return Err(e),
-                    }
+                    )?)
                 }
-                None => None,
+                _ => None,
             };
             let (fwd, fwd_zero, rec, rec_zero) = (
                 model.decode_frames(&fwd),
